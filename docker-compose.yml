@@ -1,0 +1,2 @@
+# Placeholder until the deployment issue: a zenoh router, the world, the coordinator and N agents.
+services: {}
