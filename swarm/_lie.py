@@ -1,0 +1,615 @@
+"""Matrix Lie groups SO(3), SE(2), SE(3) and R^n with explicit closed forms (SPEC.md A.1).
+
+Every function is batched over leading axes. Poses are homogeneous matrices ``(..., d, d)`` and algebra
+elements are vectors ``(..., n)`` with the linear part first on SE(n): ``ξ = (v, ω)``.
+
+Conventions (SPEC.md A.0): left-invariant kinematics ``dg/dt = g hat(ξ)``; ``hat(Ad_g x) = g hat(x) g⁻¹``;
+``[x, y] = ad_x y``; and the paper's ``<x, y> = + ad_xᵀ y`` (``coad``), the sign forced by its defining
+identity ``x1·<x2, x3> + [x1, x2]·x3 = 0``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+__all__ = ["SE2", "SE3", "SO3", "GROUPS", "LieGroup", "Rn", "get_group"]
+
+# Below this angle the closed forms lose digits to cancellation; the Taylor series take over.
+_SMALL = 1e-4
+# Tolerance for `validate`: poses that passed through msgpack or a float32 sensor are not exact.
+_VALIDATE_ATOL = 1e-6
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    w = np.asarray(w, dtype=float)
+    out = np.zeros((*w.shape[:-1], 3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def _unskew(m: np.ndarray) -> np.ndarray:
+    return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], axis=-1)
+
+
+def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
+    small = theta < _SMALL
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(t)) / (t * t))
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - np.sin(t)) / (t * t * t))
+    return a, b, c
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    w = np.asarray(w, dtype=float)
+    theta = np.linalg.norm(w, axis=-1)
+    a, b, _ = _so3_coeffs(theta)
+    k = _skew(w)
+    eye = np.broadcast_to(np.eye(3), k.shape)
+    return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
+def _so3_log(Q: np.ndarray) -> np.ndarray:
+    Q = np.asarray(Q, dtype=float)
+    s = 0.5 * _unskew(Q - np.swapaxes(Q, -1, -2))
+    c = 0.5 * (np.trace(Q, axis1=-2, axis2=-1) - 1.0)
+    sn = np.linalg.norm(s, axis=-1)
+    theta = np.arctan2(sn, c)
+    tiny = sn < _SMALL
+    near_zero = tiny & (c > 0.0)
+    # θ/sin θ: the series near 0, where sin θ has no digits left to divide by.
+    scale = np.where(near_zero, 1.0 + theta * theta / 6.0, theta / np.where(tiny, 1.0, sn))
+    w = scale[..., None] * s
+    # Near π, s = sin θ û carries no direction; sym(Q) − cos θ I = (1 − cos θ) ûûᵀ does.
+    near_pi = tiny & (c <= 0.0)
+    if np.any(near_pi):
+        Qp = Q[near_pi]
+        sp = s[near_pi]
+        tp = theta[near_pi]
+        m = 0.5 * (Qp + np.swapaxes(Qp, -1, -2)) - c[near_pi][:, None, None] * np.eye(3)
+        col = np.argmax(np.diagonal(m, axis1=-2, axis2=-1), axis=-1)
+        axis = np.take_along_axis(m, col[:, None, None], axis=-1)[..., 0]
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        sign = np.where(np.einsum("...i,...i->...", axis, sp) < 0.0, -1.0, 1.0)
+        w[near_pi] = (sign * tp)[:, None] * axis
+    return w
+
+
+def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    d = R.shape[-1] + 1
+    out = np.zeros((*R.shape[:-2], d, d))
+    out[..., :-1, :-1] = R
+    out[..., :-1, -1] = p
+    out[..., -1, -1] = 1.0
+    return out
+
+
+class LieGroup:
+    """Shared machinery; subclasses supply the closed forms. Never instantiated: a namespace per group."""
+
+    name: ClassVar[str]
+    matrix_dim: ClassVar[int]  # d: poses are (d, d)
+    dim: ClassVar[int]  # n: algebra vectors are (n,)
+    space_dim: ClassVar[int]  # dimension of the rotation block / Euclidean part
+    compact: ClassVar[bool] = False
+
+    # ---- generic ---------------------------------------------------------------------------------
+    @classmethod
+    def identity(cls, shape: tuple[int, ...] = ()) -> np.ndarray:
+        return np.broadcast_to(np.eye(cls.matrix_dim), (*shape, cls.matrix_dim, cls.matrix_dim)).copy()
+
+    @staticmethod
+    def compose(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
+        return np.asarray(g1) @ np.asarray(g2)
+
+    @classmethod
+    def relative(cls, g_world_k: np.ndarray, g_world_j: np.ndarray) -> np.ndarray:
+        """λ_jk = g_k⁻¹ g_j: where j is, seen from k's body frame (left-invariant)."""
+        return cls.inverse(g_world_k) @ np.asarray(g_world_j)
+
+    @classmethod
+    def bracket(cls, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.einsum("...ij,...j->...i", cls.ad(x), y)
+
+    @classmethod
+    def coad(cls, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The paper's <x, y> = ad_xᵀ y (SPEC.md A.0, E1)."""
+        return np.einsum("...ji,...j->...i", cls.ad(x), y)
+
+    @classmethod
+    def Ad_apply(cls, g: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return np.einsum("...ij,...j->...i", cls.Ad(g), x)
+
+    @classmethod
+    def Ad_inv_apply(cls, g: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return cls.Ad_apply(cls.inverse(g), x)
+
+    @classmethod
+    def rotation(cls, g: np.ndarray) -> np.ndarray:
+        return np.asarray(g)[..., : cls.space_dim, : cls.space_dim]
+
+    @classmethod
+    def translation(cls, g: np.ndarray) -> np.ndarray:
+        return np.asarray(g)[..., : cls.space_dim, -1]
+
+    @classmethod
+    def from_parts(cls, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return _as_homogeneous(np.asarray(R, dtype=float), np.asarray(p, dtype=float))
+
+    @classmethod
+    def validate(cls, g: np.ndarray, *, atol: float = _VALIDATE_ATOL) -> np.ndarray:
+        """Return g as a float array, or raise ValueError saying what is wrong with it."""
+        g = np.asarray(g, dtype=float)
+        d = cls.matrix_dim
+        if g.shape[-2:] != (d, d):
+            raise ValueError(f"{cls.name}: expected (..., {d}, {d}) matrices, got shape {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"{cls.name}: non-finite entries in pose")
+        R = cls.rotation(g)
+        k = R.shape[-1]
+        ortho = np.max(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(k)), initial=0.0)
+        if ortho > atol:
+            raise ValueError(f"{cls.name}: rotation block not orthogonal (|RRᵀ − I| = {ortho:.3g} > {atol:g})")
+        if k > 0 and np.any(np.linalg.det(R) < 0.0):
+            raise ValueError(f"{cls.name}: rotation block is a reflection (det < 0)")
+        if d > k:
+            bottom = np.zeros(d)
+            bottom[-1] = 1.0
+            if np.max(np.abs(g[..., -1, :] - bottom), initial=0.0) > atol:
+                raise ValueError(f"{cls.name}: last row of a homogeneous pose must be [0 … 0 1]")
+        return g
+
+    @classmethod
+    def validate_algebra(cls, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1:] != (cls.dim,):
+            raise ValueError(f"{cls.name}: expected algebra vectors (..., {cls.dim}), got shape {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{cls.name}: non-finite entries in algebra vector")
+        return x
+
+    # ---- per group -------------------------------------------------------------------------------
+    @classmethod
+    def hat(cls, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def vee(cls, X: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def exp(cls, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def log(cls, g: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def inverse(cls, g: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def Ad(cls, g: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def ad(cls, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def project(cls, g: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @classmethod
+    def random(cls, rng: np.random.Generator, shape: tuple[int, ...] = (), *, position_scale: float = 3.0):
+        raise NotImplementedError
+
+
+def _project_rotation(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    det = np.linalg.det(U @ Vt)
+    U[..., :, -1] *= np.where(det < 0.0, -1.0, 1.0)[..., None]
+    return U @ Vt
+
+
+def _haar_rotations(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    # A normalised Gaussian quaternion is uniform on S³, hence Haar on SO(3).
+    q = rng.standard_normal((*shape, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+class SO3(LieGroup):
+    """Attitudes. Algebra: ω ∈ R³ with hat(ω) = [ω]×; Ad_Q = Q; <x, y> = −x × y."""
+
+    name = "SO3"
+    matrix_dim = 3
+    dim = 3
+    space_dim = 3
+    compact = True
+
+    @classmethod
+    def hat(cls, x):
+        return _skew(x)
+
+    @classmethod
+    def vee(cls, X):
+        return _unskew(np.asarray(X, dtype=float))
+
+    @classmethod
+    def exp(cls, x):
+        return _so3_exp(x)
+
+    @classmethod
+    def log(cls, g):
+        return _so3_log(g)
+
+    @classmethod
+    def inverse(cls, g):
+        return np.swapaxes(np.asarray(g, dtype=float), -1, -2)
+
+    @classmethod
+    def Ad(cls, g):
+        return np.asarray(g, dtype=float).copy()
+
+    @classmethod
+    def ad(cls, x):
+        return _skew(x)
+
+    @classmethod
+    def bracket(cls, x, y):
+        return np.cross(x, y)
+
+    @classmethod
+    def coad(cls, x, y):
+        return -np.cross(x, y)
+
+    @classmethod
+    def Ad_apply(cls, g, x):
+        return np.einsum("...ij,...j->...i", g, x)
+
+    @classmethod
+    def Ad_inv_apply(cls, g, x):
+        return np.einsum("...ji,...j->...i", g, x)
+
+    @classmethod
+    def rotation(cls, g):
+        return np.asarray(g)
+
+    @classmethod
+    def translation(cls, g):
+        return np.zeros((*np.shape(g)[:-2], 3))
+
+    @classmethod
+    def from_parts(cls, R, p=None):
+        return np.asarray(R, dtype=float).copy()
+
+    @classmethod
+    def project(cls, g):
+        return _project_rotation(np.asarray(g, dtype=float))
+
+    @classmethod
+    def random(cls, rng, shape=(), *, position_scale=3.0):
+        return _haar_rotations(rng, shape)
+
+
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+def _rot2(theta: np.ndarray) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def _se2_V_coeffs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """V(ω) = a I + b J with a = sin ω/ω, b = (1 − cos ω)/ω."""
+    small = np.abs(w) < _SMALL
+    t = np.where(small, 1.0, w)
+    w2 = w * w
+    a = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, np.sin(t) / t)
+    b = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, (1.0 - np.cos(t)) / t)
+    return a, b
+
+
+class SE2(LieGroup):
+    """Planar vehicles. Pose [[R_θ, r], [0, 1]]; algebra ξ = (v1, v2, ω)."""
+
+    name = "SE2"
+    matrix_dim = 3
+    dim = 3
+    space_dim = 2
+
+    @classmethod
+    def hat(cls, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros((*x.shape[:-1], 3, 3))
+        out[..., 0, 1] = -x[..., 2]
+        out[..., 1, 0] = x[..., 2]
+        out[..., 0, 2] = x[..., 0]
+        out[..., 1, 2] = x[..., 1]
+        return out
+
+    @classmethod
+    def vee(cls, X):
+        X = np.asarray(X, dtype=float)
+        return np.stack([X[..., 0, 2], X[..., 1, 2], X[..., 1, 0]], axis=-1)
+
+    @classmethod
+    def exp(cls, x):
+        x = np.asarray(x, dtype=float)
+        v, w = x[..., :2], x[..., 2]
+        a, b = _se2_V_coeffs(w)
+        p = np.stack([a * v[..., 0] - b * v[..., 1], b * v[..., 0] + a * v[..., 1]], axis=-1)
+        return _as_homogeneous(_rot2(w), p)
+
+    @classmethod
+    def log(cls, g):
+        g = np.asarray(g, dtype=float)
+        theta = np.arctan2(g[..., 1, 0], g[..., 0, 0])  # in (−π, π]
+        a, b = _se2_V_coeffs(theta)
+        r = g[..., :2, 2]
+        det = a * a + b * b
+        v = np.stack([(a * r[..., 0] + b * r[..., 1]) / det, (-b * r[..., 0] + a * r[..., 1]) / det], axis=-1)
+        return np.concatenate([v, theta[..., None]], axis=-1)
+
+    @classmethod
+    def inverse(cls, g):
+        g = np.asarray(g, dtype=float)
+        Rt = np.swapaxes(g[..., :2, :2], -1, -2)
+        return _as_homogeneous(Rt, -np.einsum("...ij,...j->...i", Rt, g[..., :2, 2]))
+
+    @classmethod
+    def Ad(cls, g):
+        g = np.asarray(g, dtype=float)
+        out = np.zeros((*g.shape[:-2], 3, 3))
+        out[..., :2, :2] = g[..., :2, :2]
+        out[..., 0, 2] = g[..., 1, 2]
+        out[..., 1, 2] = -g[..., 0, 2]
+        out[..., 2, 2] = 1.0
+        return out
+
+    @classmethod
+    def ad(cls, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros((*x.shape[:-1], 3, 3))
+        out[..., 0, 1] = -x[..., 2]
+        out[..., 1, 0] = x[..., 2]
+        out[..., 0, 2] = x[..., 1]
+        out[..., 1, 2] = -x[..., 0]
+        return out
+
+    @classmethod
+    def project(cls, g):
+        g = np.asarray(g, dtype=float)
+        return _as_homogeneous(_rot2(np.arctan2(g[..., 1, 0], g[..., 0, 0])), g[..., :2, 2])
+
+    @classmethod
+    def random(cls, rng, shape=(), *, position_scale=3.0):
+        theta = rng.uniform(-np.pi, np.pi, shape)
+        r = rng.uniform(-position_scale, position_scale, (*shape, 2))
+        return _as_homogeneous(_rot2(theta), r)
+
+    @classmethod
+    def heading(cls, g):
+        g = np.asarray(g)
+        return np.arctan2(g[..., 1, 0], g[..., 0, 0])
+
+
+class SE3(LieGroup):
+    """Rigid bodies. Pose [[Q, r], [0, 1]]; algebra ξ = (v, ω) ∈ R⁶."""
+
+    name = "SE3"
+    matrix_dim = 4
+    dim = 6
+    space_dim = 3
+
+    @classmethod
+    def hat(cls, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros((*x.shape[:-1], 4, 4))
+        out[..., :3, :3] = _skew(x[..., 3:])
+        out[..., :3, 3] = x[..., :3]
+        return out
+
+    @classmethod
+    def vee(cls, X):
+        X = np.asarray(X, dtype=float)
+        return np.concatenate([X[..., :3, 3], _unskew(X[..., :3, :3])], axis=-1)
+
+    @classmethod
+    def exp(cls, x):
+        x = np.asarray(x, dtype=float)
+        v, w = x[..., :3], x[..., 3:]
+        theta = np.linalg.norm(w, axis=-1)
+        a, b, c = _so3_coeffs(theta)
+        k = _skew(w)
+        k2 = k @ k
+        eye = np.eye(3)
+        R = eye + a[..., None, None] * k + b[..., None, None] * k2
+        V = eye + b[..., None, None] * k + c[..., None, None] * k2
+        return _as_homogeneous(R, np.einsum("...ij,...j->...i", V, v))
+
+    @classmethod
+    def log(cls, g):
+        g = np.asarray(g, dtype=float)
+        w = _so3_log(g[..., :3, :3])
+        theta = np.linalg.norm(w, axis=-1)
+        small = theta < 1e-3
+        t = np.where(small, 1.0, theta)
+        dcoef = np.where(
+            small,
+            1.0 / 12.0 + theta * theta / 720.0,
+            (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
+        )
+        k = _skew(w)
+        Vinv = np.eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
+        v = np.einsum("...ij,...j->...i", Vinv, g[..., :3, 3])
+        return np.concatenate([v, w], axis=-1)
+
+    @classmethod
+    def inverse(cls, g):
+        g = np.asarray(g, dtype=float)
+        Qt = np.swapaxes(g[..., :3, :3], -1, -2)
+        return _as_homogeneous(Qt, -np.einsum("...ij,...j->...i", Qt, g[..., :3, 3]))
+
+    @classmethod
+    def Ad(cls, g):
+        g = np.asarray(g, dtype=float)
+        Q = g[..., :3, :3]
+        out = np.zeros((*g.shape[:-2], 6, 6))
+        out[..., :3, :3] = Q
+        out[..., 3:, 3:] = Q
+        out[..., :3, 3:] = _skew(g[..., :3, 3]) @ Q
+        return out
+
+    @classmethod
+    def ad(cls, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros((*x.shape[:-1], 6, 6))
+        kw = _skew(x[..., 3:])
+        out[..., :3, :3] = kw
+        out[..., 3:, 3:] = kw
+        out[..., :3, 3:] = _skew(x[..., :3])
+        return out
+
+    @classmethod
+    def bracket(cls, x, y):
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        v1, w1, v2, w2 = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
+        return np.concatenate([np.cross(w1, v2) - np.cross(w2, v1), np.cross(w1, w2)], axis=-1)
+
+    @classmethod
+    def coad(cls, x, y):
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        v, w, v2, w2 = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
+        return np.concatenate([-np.cross(w, v2), -np.cross(v, v2) - np.cross(w, w2)], axis=-1)
+
+    @classmethod
+    def Ad_apply(cls, g, x):
+        g = np.asarray(g, dtype=float)
+        x = np.asarray(x, dtype=float)
+        Q, r = g[..., :3, :3], g[..., :3, 3]
+        Qw = np.einsum("...ij,...j->...i", Q, x[..., 3:])
+        Qv = np.einsum("...ij,...j->...i", Q, x[..., :3])
+        return np.concatenate([Qv + np.cross(r, Qw), Qw], axis=-1)
+
+    @classmethod
+    def project(cls, g):
+        g = np.asarray(g, dtype=float)
+        return _as_homogeneous(_project_rotation(g[..., :3, :3]), g[..., :3, 3])
+
+    @classmethod
+    def random(cls, rng, shape=(), *, position_scale=3.0):
+        R = _haar_rotations(rng, shape)
+        r = rng.uniform(-position_scale, position_scale, (*shape, 3))
+        return _as_homogeneous(R, r)
+
+
+class Rn(LieGroup):
+    """The abelian group (R^n, +) as [[I, x], [0, 1]]: every law degenerates to plain consensus."""
+
+    name = "Rn"
+    space_dim = 0
+    dim: ClassVar[int]
+    matrix_dim: ClassVar[int]
+
+    @classmethod
+    def of(cls, n: int) -> type[Rn]:
+        if n < 1:
+            raise ValueError(f"R^n needs n ≥ 1, got {n}")
+        return type(f"R{n}", (cls,), {"name": f"R{n}", "dim": n, "matrix_dim": n + 1})
+
+    @classmethod
+    def hat(cls, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros((*x.shape[:-1], cls.matrix_dim, cls.matrix_dim))
+        out[..., :-1, -1] = x
+        return out
+
+    @classmethod
+    def vee(cls, X):
+        return np.asarray(X, dtype=float)[..., :-1, -1].copy()
+
+    @classmethod
+    def exp(cls, x):
+        x = np.asarray(x, dtype=float)
+        return _as_homogeneous(np.broadcast_to(np.eye(cls.dim), (*x.shape[:-1], cls.dim, cls.dim)), x)
+
+    @classmethod
+    def log(cls, g):
+        return np.asarray(g, dtype=float)[..., :-1, -1].copy()
+
+    @classmethod
+    def inverse(cls, g):
+        return cls.exp(-cls.log(g))
+
+    @classmethod
+    def Ad(cls, g):
+        g = np.asarray(g, dtype=float)
+        return np.broadcast_to(np.eye(cls.dim), (*g.shape[:-2], cls.dim, cls.dim)).copy()
+
+    @classmethod
+    def ad(cls, x):
+        x = np.asarray(x, dtype=float)
+        return np.zeros((*x.shape[:-1], cls.dim, cls.dim))
+
+    @classmethod
+    def rotation(cls, g):
+        return np.zeros((*np.shape(g)[:-2], 0, 0))
+
+    @classmethod
+    def translation(cls, g):
+        return np.asarray(g)[..., :-1, -1]
+
+    @classmethod
+    def project(cls, g):
+        return cls.exp(cls.log(g))
+
+    @classmethod
+    def validate(cls, g, *, atol=_VALIDATE_ATOL):
+        g = np.asarray(g, dtype=float)
+        d = cls.matrix_dim
+        if g.shape[-2:] != (d, d):
+            raise ValueError(f"{cls.name}: expected (..., {d}, {d}) matrices, got shape {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"{cls.name}: non-finite entries in pose")
+        if np.max(np.abs(g - cls.exp(cls.log(g))), initial=0.0) > atol:
+            raise ValueError(f"{cls.name}: not of the form [[I, x], [0, 1]]")
+        return g
+
+    @classmethod
+    def random(cls, rng, shape=(), *, position_scale=3.0):
+        return cls.exp(rng.uniform(-position_scale, position_scale, (*shape, cls.dim)))
+
+
+GROUPS: dict[str, type[LieGroup]] = {"SO3": SO3, "SE2": SE2, "SE3": SE3, "R2": Rn.of(2), "R3": Rn.of(3)}
+
+
+def get_group(name: str) -> type[LieGroup]:
+    """The group class for a scenario's `group` field: SO3, SE2, SE3 or Rn (e.g. R2)."""
+    if name in GROUPS:
+        return GROUPS[name]
+    if name.startswith("R") and name[1:].isdigit():
+        GROUPS[name] = Rn.of(int(name[1:]))
+        return GROUPS[name]
+    raise ValueError(f"unknown group {name!r}; expected one of SO3, SE2, SE3, Rn (e.g. R2)")

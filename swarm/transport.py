@@ -1,0 +1,386 @@
+"""Thin zenoh transport layer shared by the world, agent and coordinator processes.
+
+This is the only module in ``swarm`` that imports :mod:`zenoh`; everything else stays
+transport-agnostic so it can be unit-tested without a network.
+
+Process model (important)
+-------------------------
+A zenoh session owns a tokio runtime with background threads. ``fork()`` only copies the
+calling thread, so a child forked after :func:`open_session` inherits a session whose
+threads do not exist and deadlocks or silently drops traffic. Therefore:
+
+* open sessions only in the process that uses them;
+* start child processes with ``subprocess`` or ``multiprocessing`` using the ``"spawn"``
+  (or ``"forkserver"``) start method, never ``"fork"``, once any session is open.
+
+Lossy channels
+--------------
+zenoh-python exposes no counter of messages dropped by ``CongestionControl.DROP``; loss is
+measured at the receiver from gaps in an application-level sequence number, see
+:class:`SequenceTracker`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Self, get_args
+
+import zenoh
+
+__all__ = [
+    "LivelinessWatcher",
+    "Mode",
+    "SequenceTracker",
+    "ZenohOptions",
+    "add_cli_args",
+    "declare_publisher",
+    "declare_token",
+    "free_tcp_endpoint",
+    "open_session",
+    "query_alive",
+    "to_config",
+    "wait_alive",
+]
+
+Mode = Literal["peer", "client", "router"]
+Congestion = Literal["block", "drop"]
+ReliabilityName = Literal["reliable", "best_effort"]
+PriorityName = Literal[
+    "real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low", "background"
+]
+
+_MODES: tuple[str, ...] = get_args(Mode)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ZenohOptions:
+    """How a process joins the zenoh network.
+
+    ``connect``/``listen`` accept any sequence of endpoint strings (``"tcp/127.0.0.1:7447"``)
+    and are normalised to tuples so the options stay hashable.
+    """
+
+    mode: Mode = "peer"
+    connect: Sequence[str] = ()
+    listen: Sequence[str] = ()
+    # Off by default: multicast discovery makes tests and co-located experiments join each
+    # other's networks, and it is frequently blocked in containers anyway.
+    multicast_scouting: bool = False
+    # Gossip is what lets peers that only know one seed endpoint discover each other and
+    # form the full mesh that peer-to-peer routing needs (peers do not forward for others).
+    gossip_scouting: bool = True
+    # Attach an HLC timestamp to every sample published by peers/clients (routers always do).
+    timestamping: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Additional raw config entries, ``{"transport/link/tx/lease": 3000}``, applied last."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in _MODES:
+            raise ValueError(f"mode must be one of {_MODES}, got {self.mode!r}")
+        object.__setattr__(self, "connect", tuple(self.connect))
+        object.__setattr__(self, "listen", tuple(self.listen))
+
+    @staticmethod
+    def add_cli_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        """Add zenoh's conventional flags (as used by the zenoh examples and ``zenohd``).
+
+        Destinations are prefixed with ``zenoh_`` so they cannot clash with the host
+        program's own options.
+        """
+        group = parser.add_argument_group("zenoh")
+        group.add_argument(
+            "-m", "--mode", dest="zenoh_mode", choices=_MODES, default="peer",
+            help="zenoh session mode (default: peer)",
+        )
+        group.add_argument(
+            "-e", "--connect", dest="zenoh_connect", action="append", default=[], metavar="ENDPOINT",
+            help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+        )
+        group.add_argument(
+            "-l", "--listen", dest="zenoh_listen", action="append", default=[], metavar="ENDPOINT",
+            help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+        )
+        scouting = group.add_mutually_exclusive_group()
+        scouting.add_argument(
+            "--no-multicast-scouting", dest="zenoh_multicast_scouting", action="store_false",
+            help="disable UDP multicast discovery (default)",
+        )
+        scouting.add_argument(
+            "--multicast-scouting", dest="zenoh_multicast_scouting", action="store_true",
+            help="enable UDP multicast discovery",
+        )
+        parser.set_defaults(zenoh_multicast_scouting=False)
+        return parser
+
+    @classmethod
+    def from_cli_args(cls, ns: argparse.Namespace) -> Self:
+        return cls(
+            mode=ns.zenoh_mode,
+            connect=ns.zenoh_connect,
+            listen=ns.zenoh_listen,
+            multicast_scouting=ns.zenoh_multicast_scouting,
+        )
+
+
+add_cli_args = ZenohOptions.add_cli_args
+
+
+def to_config(opts: ZenohOptions) -> zenoh.Config:
+    """Build a :class:`zenoh.Config`; zenoh validates keys strictly and raises ``ZError``."""
+    conf: dict[str, Any] = {
+        "mode": opts.mode,
+        "connect": {"endpoints": list(opts.connect)},
+        "scouting": {
+            "multicast": {"enabled": opts.multicast_scouting},
+            "gossip": {"enabled": opts.gossip_scouting},
+        },
+    }
+    if opts.listen:
+        # Leaving listen unset keeps zenoh's per-mode default (peer: tcp/[::]:0,
+        # router: tcp/[::]:7447); an explicit empty list would make a router unreachable.
+        conf["listen"] = {"endpoints": list(opts.listen)}
+    if opts.mode == "peer" and opts.gossip_scouting:
+        # zenoh 1.x wants a list here; the "router|peer" string form from older docs is rejected.
+        conf["scouting"]["gossip"]["autoconnect"] = {"peer": ["router", "peer"]}
+    if opts.timestamping:
+        conf["timestamping"] = {"enabled": {"router": True, "peer": True, "client": True}}
+    config = zenoh.Config.from_json5(json.dumps(conf))
+    for key, value in opts.extra.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """Return ``"tcp/<host>:<port>"`` for a port that was free a moment ago.
+
+    There is an unavoidable window between closing the probe socket and zenoh binding the
+    port; on loopback in tests this is good enough.
+    """
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port = sock.getsockname()[1]
+    return f"tcp/[{host}]:{port}" if family == socket.AF_INET6 else f"tcp/{host}:{port}"
+
+
+def open_session(opts: ZenohOptions) -> zenoh.Session:
+    """Open a session. Never ``fork()`` this process afterwards (see the module docstring).
+
+    Use it as a context manager, or call ``close()``: closing undeclares every publisher,
+    subscriber and liveliness token so remote watchers see the DELETE promptly instead of
+    waiting for the link lease to expire.
+    """
+    zenoh.try_init_log_from_env()
+    return zenoh.open(to_config(opts))
+
+
+_CONGESTION: dict[str, zenoh.CongestionControl] = {
+    "block": zenoh.CongestionControl.BLOCK,
+    "drop": zenoh.CongestionControl.DROP,
+}
+_RELIABILITY: dict[str, zenoh.Reliability] = {
+    "reliable": zenoh.Reliability.RELIABLE,
+    "best_effort": zenoh.Reliability.BEST_EFFORT,
+}
+
+
+def declare_publisher(
+    session: zenoh.Session,
+    key: str,
+    *,
+    congestion: Congestion,
+    reliability: ReliabilityName = "reliable",
+    express: bool = False,
+    priority: zenoh.Priority | PriorityName = "data",
+) -> zenoh.Publisher:
+    """Declare a publisher whose QoS is chosen explicitly by the caller.
+
+    ``congestion`` has no default on purpose: each channel must decide between
+
+    * ``"block"``: ``put`` waits while the link's TX queue is full, so nothing is lost
+      but a slow receiver back-pressures the sender (zenoh closes the link if it stays
+      blocked for ``transport/link/tx/queue/congestion_control/block/wait_before_close``,
+      5 s by default);
+    * ``"drop"``: ``put`` never waits long; messages are discarded when the queue is full.
+      zenoh does not count these drops, use :class:`SequenceTracker` at the receiver.
+
+    ``express=True`` bypasses batching (lower latency, more packets). ``reliability`` only
+    selects among links of different reliability; over a single TCP link everything
+    arrives unless it is dropped by congestion control.
+    """
+    prio = priority if isinstance(priority, zenoh.Priority) else zenoh.Priority[priority.upper()]
+    return session.declare_publisher(
+        key,
+        congestion_control=_CONGESTION[congestion],
+        reliability=_RELIABILITY[reliability],
+        express=express,
+        priority=prio,
+    )
+
+
+class SequenceTracker:
+    """Count messages lost on a lossy channel from per-source sequence numbers.
+
+    Senders stamp each message with a per-source counter incremented by one; the receiver
+    feeds ``(source, seq)`` pairs here. Out-of-order or duplicate numbers are counted as
+    ``stale`` rather than as losses (zenoh preserves per-publisher order, so they should
+    not happen in practice).
+    """
+
+    __slots__ = ("_last", "lost", "received", "stale")
+
+    def __init__(self) -> None:
+        self._last: dict[Any, int] = {}
+        self.received = 0
+        self.lost = 0
+        self.stale = 0
+
+    def observe(self, source: Any, seq: int) -> int:
+        """Record one message; return how many messages from ``source`` it shows were lost."""
+        self.received += 1
+        last = self._last.get(source)
+        if last is None:
+            # The first message seen defines the baseline: earlier messages were sent
+            # before we subscribed and are not losses.
+            self._last[source] = seq
+            return 0
+        if seq <= last:
+            self.stale += 1
+            return 0
+        gap = seq - last - 1
+        self._last[source] = seq
+        self.lost += gap
+        return gap
+
+    def loss_ratio(self) -> float:
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+
+# --------------------------------------------------------------------------- liveliness
+
+
+def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    """Announce that this process is alive under ``key`` until the token or session dies.
+
+    Remote watchers see a PUT now and a DELETE when the token is undeclared, the session is
+    closed, or (after a crash) the transport to this process is detected as closed.
+    """
+    return session.liveliness().declare_token(key)
+
+
+def query_alive(session: zenoh.Session, key_expr: str, *, timeout: float = 1.0) -> set[str]:
+    """One-shot snapshot of the liveliness tokens matching ``key_expr``."""
+    replies = session.liveliness().get(key_expr, timeout=timeout)
+    return {str(reply.ok.key_expr) for reply in replies if reply.ok is not None}
+
+
+class LivelinessWatcher:
+    """Track which liveliness tokens under ``key_expr`` are alive.
+
+    Backed by a liveliness subscriber with ``history=True``, so tokens that already exist
+    are reported too. ``on_change(key, alive)`` runs on a zenoh callback thread: keep it
+    short and non-blocking (hand work over to a queue/Event).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        *,
+        on_change: Callable[[str, bool], None] | None = None,
+    ) -> None:
+        self._cond = threading.Condition()
+        self._alive: set[str] = set()
+        self._on_change = on_change
+        self._subscriber = session.liveliness().declare_subscriber(
+            key_expr, self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            if alive:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(key, alive)
+
+    def alive(self) -> frozenset[str]:
+        with self._cond:
+            return frozenset(self._alive)
+
+    def _wait(self, pred: Callable[[], bool], timeout: float, what: Callable[[], str]) -> None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not pred():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(what())
+                self._cond.wait(remaining)
+
+    def wait_alive(self, keys: Iterable[str], *, timeout: float) -> None:
+        """Block until every key in ``keys`` is alive; raise ``TimeoutError`` otherwise."""
+        wanted = set(keys)
+        self._wait(
+            lambda: wanted <= self._alive,
+            timeout,
+            lambda: f"not alive after {timeout:.1f}s: {sorted(wanted - self._alive)}",
+        )
+
+    def wait_gone(self, keys: Iterable[str], *, timeout: float) -> None:
+        """Block until none of ``keys`` is alive; raise ``TimeoutError`` otherwise."""
+        wanted = set(keys)
+        self._wait(
+            lambda: not (wanted & self._alive),
+            timeout,
+            lambda: f"still alive after {timeout:.1f}s: {sorted(wanted & self._alive)}",
+        )
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def _covering_key_expr(keys: Sequence[str]) -> str:
+    """Smallest ``prefix/**`` expression covering all ``keys`` (``**`` also matches zero chunks)."""
+    split = [k.split("/") for k in keys]
+    prefix: list[str] = []
+    for chunks in zip(*split, strict=False):
+        if len(set(chunks)) != 1 or any(c in ("*", "**") or "$*" in c for c in chunks):
+            break
+        prefix.append(chunks[0])
+    return "/".join([*prefix, "**"])
+
+
+def wait_alive(
+    session: zenoh.Session,
+    keys: Iterable[str],
+    *,
+    timeout: float,
+    key_expr: str | None = None,
+) -> None:
+    """Block until all liveliness ``keys`` are alive, or raise ``TimeoutError``.
+
+    ``key_expr`` is the subscription used to watch them; by default the common prefix of
+    ``keys`` followed by ``/**``.
+    """
+    wanted = list(dict.fromkeys(keys))
+    if not wanted:
+        return
+    with LivelinessWatcher(session, key_expr or _covering_key_expr(wanted)) as watcher:
+        watcher.wait_alive(wanted, timeout=timeout)
