@@ -1,6 +1,6 @@
 """Matrix Lie groups SO(3), SE(2), SE(3) and R^n with explicit closed forms (SPEC.md A.1).
 
-Every function is batched over leading axes. Poses are homogeneous matrices ``(..., d, d)`` and algebra
+Every function is batched over leading axes. Poses are homogeneous matrices ``(..., d, d)``, algebra
 elements are vectors ``(..., n)`` with the linear part first on SE(n): ``ξ = (v, ω)``.
 
 Conventions (SPEC.md A.0): left-invariant kinematics ``dg/dt = g hat(ξ)``; ``hat(Ad_g x) = g hat(x) g⁻¹``;
@@ -14,7 +14,7 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["SE2", "SE3", "SO3", "GROUPS", "LieGroup", "Rn", "get_group"]
+__all__ = ["GROUPS", "SE2", "SE3", "SO3", "LieGroup", "Rn", "get_group"]
 
 # Below this angle the closed forms lose digits to cancellation; the Taylor series take over.
 _SMALL = 1e-4

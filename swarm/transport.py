@@ -214,7 +214,7 @@ def declare_publisher(
     selects among links of different reliability; over a single TCP link everything
     arrives unless it is dropped by congestion control.
     """
-    prio = priority if isinstance(priority, zenoh.Priority) else zenoh.Priority[priority.upper()]
+    prio = priority if isinstance(priority, zenoh.Priority) else getattr(zenoh.Priority, priority.upper())
     return session.declare_publisher(
         key,
         congestion_control=_CONGESTION[congestion],
@@ -298,6 +298,7 @@ class LivelinessWatcher:
     ) -> None:
         self._cond = threading.Condition()
         self._alive: set[str] = set()
+        self._seen: set[str] = set()
         self._on_change = on_change
         self._subscriber = session.liveliness().declare_subscriber(
             key_expr, self._on_sample, history=True
@@ -309,6 +310,7 @@ class LivelinessWatcher:
         with self._cond:
             if alive:
                 self._alive.add(key)
+                self._seen.add(key)
             else:
                 self._alive.discard(key)
             self._cond.notify_all()
@@ -335,6 +337,19 @@ class LivelinessWatcher:
             lambda: wanted <= self._alive,
             timeout,
             lambda: f"not alive after {timeout:.1f}s: {sorted(wanted - self._alive)}",
+        )
+
+    def wait_seen(self, keys: Iterable[str], *, timeout: float) -> None:
+        """Block until every key has been alive at some point since this watcher was created.
+
+        Use this for barriers: a participant may pass the barrier and undeclare its token
+        before we look, which :meth:`wait_alive` would wrongly treat as "not arrived".
+        """
+        wanted = set(keys)
+        self._wait(
+            lambda: wanted <= self._seen,
+            timeout,
+            lambda: f"never seen alive within {timeout:.1f}s: {sorted(wanted - self._seen)}",
         )
 
     def wait_gone(self, keys: Iterable[str], *, timeout: float) -> None:

@@ -1,0 +1,556 @@
+"""The paper's control laws (SPEC.md A.2), each written once over arrays.
+
+A law sees, for every agent k it computes, its own auxiliary state and, for each in-neighbour j whose
+message reached it, the relative pose λ_jk = g_k⁻¹ g_j and j's auxiliary state. Nothing absolute. The same
+`Law.step` serves one agent process (N = 1, every edge pointing at it) and the reference swarm (N agents,
+all edges at once).
+
+Discretisation (shared by the reference swarm and the agent processes)
+---------------------------------------------------------------------
+Over a step of length dt the applied left velocity ξ_k is held (zero-order hold) and the world integrates
+exactly, g_k ← g_k·h_k with h_k = exp(dt ξ_k). Every auxiliary variable of the paper is the body-frame
+expression of an inertial quantity that follows linear consensus (η^r = Ad_g η for (4A); α^r = Qα, β^r = r + Qβ,
+γ^r = Qγ for the αβγ laws). The update is therefore
+
+    aux_k ← T(h_k)⁻¹ (aux_k + dt k_c Σ_j a_kj (T(λ_jk) aux_j − aux_k))
+
+where T(g) is how the quantity transforms (Ad_g for algebra elements, the rotation for vectors, the rigid
+motion for points). The inertial quantity then follows *exactly* the explicit Euler step of consensus, for any
+applied ξ_k: the transport terms −[ξ_k, η_k], −u_k × α_k and −e1 of the paper are integrated exactly, and
+Moreau's convexity certificate holds step by step whenever dt k_c d_k ≤ 1. Laws whose auxiliary lives in
+the body frame without transport ((L0), (4B:cons)) take the plain Euler step; (L1) needs no transport since
+Ad_{exp(dt ξ)} ξ = ξ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from swarm._lie import SE2, SE3, LieGroup
+
+__all__ = [
+    "LAWS",
+    "SO3_UNDERACTUATED",
+    "Actuation",
+    "Gains",
+    "Law",
+    "Neighbourhood",
+    "get_law",
+    "segment_sum",
+    "steering_actuation",
+]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Inputs
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gains:
+    k_c: float = 1.0  # consensus gain
+    k_p: float = 1.0  # position (Lyapunov) gain
+
+
+@dataclass(frozen=True)
+class Actuation:
+    """The actuation set C = a + range B (B with orthonormal columns); ξ = a + B u."""
+
+    a: np.ndarray
+    B: np.ndarray
+
+    @classmethod
+    def full(cls, n: int) -> Actuation:
+        return cls(np.zeros(n), np.eye(n))
+
+    @classmethod
+    def of(cls, a, B) -> Actuation:
+        a = np.asarray(a, dtype=float).reshape(-1)
+        B = np.asarray(B, dtype=float).reshape(a.shape[0], -1)
+        if not np.allclose(B.T @ B, np.eye(B.shape[1]), atol=1e-9):
+            raise ValueError("actuation.B: columns must be orthonormal (BᵀB = I), see SPEC.md E10")
+        # a is only defined modulo range B; keep its component orthogonal to range B so Π_C is canonical.
+        a = a - B @ (B.T @ a)
+        return cls(a, B)
+
+    @property
+    def is_full(self) -> bool:
+        return self.B.shape[1] == self.B.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """Π_C(x) = a + BBᵀ(x − a): the nearest velocity the agent can apply."""
+        return self.a + (x - self.a) @ self.B @ self.B.T
+
+    def inputs(self, xi: np.ndarray) -> np.ndarray:
+        """u with ξ = a + B u (for ξ ∈ C)."""
+        return (xi - self.a) @ self.B
+
+    def residual(self, xi: np.ndarray) -> np.ndarray:
+        """‖ξ − Π_C(ξ)‖ per agent; zero iff ξ ∈ C."""
+        return np.linalg.norm(xi - self.project(xi), axis=-1)
+
+
+# Named actuation sets of the paper.
+def steering_actuation(group: type[LieGroup]) -> Actuation:
+    """Unit forward speed in the body frame, free turning: ξ = (e1, u)."""
+    if group is SE2:
+        return Actuation.of([1.0, 0.0, 0.0], [[0.0], [0.0], [1.0]])
+    if group is SE3:
+        B = np.zeros((6, 3))
+        B[3:, :] = np.eye(3)
+        return Actuation.of([1.0, 0, 0, 0, 0, 0], B)
+    raise ValueError(f"steering actuation is defined on SE2 and SE3, not {group.name}")
+
+
+@dataclass(frozen=True)
+class Neighbourhood:
+    """The messages that reached the agents being computed, one row per directed edge j ⇝ k.
+
+    `dst[e]` indexes the receiving agent among the N being computed; `lam[e]` = λ_jk = g_k⁻¹ g_j;
+    `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (1 for a delivered message).
+    """
+
+    n_agents: int
+    dst: np.ndarray
+    lam: np.ndarray
+    aux: np.ndarray
+    weight: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.weight is None:
+            object.__setattr__(self, "weight", np.ones(len(self.dst)))
+
+    @classmethod
+    def empty(cls, n_agents: int, group: type[LieGroup], aux_dim: int) -> Neighbourhood:
+        d = group.matrix_dim
+        return cls(n_agents, np.zeros(0, dtype=np.intp), np.zeros((0, d, d)), np.zeros((0, aux_dim)))
+
+    def degree(self) -> np.ndarray:
+        return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents)
+
+    def sum(self, per_edge: np.ndarray) -> np.ndarray:
+        """Σ_j a_kj x_jk for every receiving agent k."""
+        return segment_sum(per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1))), self.dst,
+                           self.n_agents)
+
+
+def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
+    out = np.zeros((n, *values.shape[1:]))
+    np.add.at(out, index, values)
+    return out
+
+
+def _vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.einsum("...ij,...j->...i", R, x)
+
+
+def _vec_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.einsum("...ji,...j->...i", R, x)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Laws
+
+
+class Law:
+    """A coordination law: control ξ_k from (own aux, neighbourhood) and the auxiliary update."""
+
+    name: ClassVar[str]
+    equations: ClassVar[str]  # the paper's equation labels
+    groups: ClassVar[tuple[str, ...] | None] = None  # groups it is defined on; None = any
+    needs_full_actuation: ClassVar[bool] = False
+    needs_relative_poses: ClassVar[bool] = True
+
+    def __init__(self, group: type[LieGroup], *, gains: Gains | None = None,
+                 actuation: Actuation | None = None, omega0: float | None = None) -> None:
+        if self.groups is not None and group.name not in self.groups:
+            raise ValueError(f"law {self.name!r} is defined on {', '.join(self.groups)}, not {group.name}")
+        self.group = group
+        self.gains = gains or Gains()
+        self.actuation = actuation if actuation is not None else self.default_actuation(group)
+        if self.actuation.a.shape != (group.dim,):
+            raise ValueError(f"actuation.a: expected {group.dim} components for {group.name}, "
+                             f"got {self.actuation.a.shape[0]}")
+        if self.needs_full_actuation and not self.actuation.is_full:
+            raise ValueError(f"law {self.name!r} needs full actuation (SPEC.md A.2); the scenario's "
+                             "actuation is under-actuated")
+        self.omega0 = omega0
+
+    # -- what subclasses define -----------------------------------------------------------------
+    aux_dim: int
+    aux_labels: tuple[str, ...]
+
+    @classmethod
+    def default_actuation(cls, group: type[LieGroup]) -> Actuation:
+        return Actuation.full(group.dim)
+
+    def control(self, aux: np.ndarray, nb: Neighbourhood) -> np.ndarray:
+        raise NotImplementedError
+
+    def consensus(self, aux: np.ndarray, nb: Neighbourhood) -> np.ndarray:
+        """Σ_j a_kj (T(λ_jk) aux_j − aux_k), in k's body frame."""
+        raise NotImplementedError
+
+    def transport(self, aux: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Re-express body-frame aux after the body moved by h (identity for body-frame laws)."""
+        return aux
+
+    def eta_left(self, aux: np.ndarray) -> np.ndarray:
+        """The left-invariant velocity estimate η^l_k encoded by aux."""
+        return aux
+
+    def init_aux(self, g_world_agent: np.ndarray, rng: np.random.Generator, *, mean=None,
+                 spread: float | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------------
+    def step(self, aux: np.ndarray, nb: Neighbourhood, *, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """One tick: the applied left velocity ξ_k and the next auxiliary state (module docstring)."""
+        xi = self.control(aux, nb)
+        cons = self.consensus(aux, nb)
+        nxt = aux + (dt_s * self.gains.k_c) * cons
+        return xi, self.transport(nxt, self.group.exp(dt_s * xi))
+
+    def _cons_algebra(self, aux, nb):
+        G = self.group
+        return nb.sum(G.Ad_apply(nb.lam, nb.aux) - aux[nb.dst])
+
+    def _cons_plain(self, aux, nb):
+        return nb.sum(nb.aux - aux[nb.dst])
+
+    def _transport_algebra(self, aux, h):
+        return self.group.Ad_inv_apply(h, aux)
+
+    def _mean_spread(self, mean, spread, default_mean, default_spread):
+        m = np.asarray(default_mean if mean is None else mean, dtype=float)
+        if m.shape != (self.aux_dim,) and m.shape != (self.group.dim,):
+            raise ValueError(f"init.aux_mean: expected {self.aux_dim} components, got {m.shape[0]}")
+        return m, float(default_spread if spread is None else spread)
+
+    def describe(self) -> str:
+        return f"{self.name} on {self.group.name} ({self.equations})"
+
+
+class RICConsensus(Law):
+    """(L0): consensus on the left velocities themselves; agrees ξ^l, leaves λ_jk drifting."""
+
+    name = "ric"
+    equations = "(L0)"
+    needs_relative_poses = False
+
+    @property
+    def aux_dim(self):
+        return self.group.dim
+
+    @property
+    def aux_labels(self):
+        return tuple(f"xi{i}" for i in range(self.group.dim))
+
+    def control(self, aux, nb):
+        # ξ = a + B u with u the consensus state: aux holds ξ ∈ C, and C is invariant (affine, convex flow).
+        return self.actuation.project(aux)
+
+    def consensus(self, aux, nb):
+        return self._cons_plain(aux, nb)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        n = len(g_world_agent)
+        m, s = self._mean_spread(mean, spread, np.zeros(self.group.dim), 1.0)
+        return self.actuation.project(m + s * rng.standard_normal((n, self.group.dim)))
+
+
+class LICConsensus(RICConsensus):
+    """(L1): consensus on ξ^r = Ad_g ξ^l, written with relative poses; freezes λ_jk."""
+
+    name = "lic"
+    equations = "(L1)"
+    needs_full_actuation = True
+    needs_relative_poses = True
+
+    def consensus(self, aux, nb):
+        return self._cons_algebra(aux, nb)
+
+
+class TCGeneral(Law):
+    """Theorem 1: (4:control_form), (v_kfortotal), (4A:consensus) on any Lie group."""
+
+    name = "tc_general"
+    equations = "(4:control_form), (v_kfortotal), (4A:consensus)"
+    needs_full_actuation = True
+    _default_mean: ClassVar[dict[str, list[float]]] = {
+        "SO3": [0.6, 0.0, 0.8], "SE2": [0.5, 0.0, 0.8], "SE3": [0.3, 0.0, 0.0, 0.6, 0.0, 0.8],
+    }
+
+    @property
+    def aux_dim(self):
+        return self.group.dim
+
+    @property
+    def aux_labels(self):
+        return tuple(f"eta{i}" for i in range(self.group.dim))
+
+    def control(self, aux, nb):
+        s = nb.sum(aux[nb.dst] - nb.aux)  # Σ_j a_kj (η_k − η_j), raw left-invariant η_j as the paper has it
+        q = -self.gains.k_p * self.group.coad(aux, s)
+        return aux + q
+
+    def consensus(self, aux, nb):
+        return self._cons_algebra(aux, nb)
+
+    def transport(self, aux, h):
+        return self._transport_algebra(aux, h)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        # η^r_k(0) = m + 0.5 n_k in the world frame (SPEC.md A.5), then η_k = Ad_{g_k}⁻¹ η^r_k.
+        G = self.group
+        m, s = self._mean_spread(mean, spread, self._default_mean.get(G.name, np.full(G.dim, 0.5)), 0.5)
+        eta_r = m + s * rng.standard_normal((len(g_world_agent), G.dim))
+        return G.Ad_inv_apply(g_world_agent, eta_r)
+
+
+class TCBiInvariant(Law):
+    """Theorem 2: (4:control_form), (4B:cons), (4B:vk); under-actuated as ξ = η + BBᵀq (also (4:SO3a))."""
+
+    name = "tc_biinvariant"
+    equations = "(4:control_form), (4B:cons), (4B:vk), (4:SO3a)"
+    _default_mean: ClassVar[dict[str, list[float]]] = {
+        "SO3": [0.6, 0.0, 0.8], "SE2": [0.5, 0.0, 0.8], "SE3": [0.3, 0.0, 0.0, 0.6, 0.0, 0.8],
+    }
+
+    @property
+    def aux_dim(self):
+        return self.group.dim
+
+    @property
+    def aux_labels(self):
+        return tuple(f"eta{i}" for i in range(self.group.dim))
+
+    def control(self, aux, nb):
+        sigma = nb.sum(aux[nb.dst] - self.group.Ad_apply(nb.lam, nb.aux))
+        q = self.gains.k_p * self.group.coad(aux, sigma)  # + sign, opposite to Theorem 1 (SPEC.md E14)
+        B = self.actuation.B
+        # η ∈ C is invariant under (4B:cons); projecting η as well keeps ξ ∈ C against round-off.
+        return self.actuation.project(aux) + q @ B @ B.T
+
+    def consensus(self, aux, nb):
+        return self._cons_plain(aux, nb)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        G = self.group
+        m, s = self._mean_spread(mean, spread, self._default_mean.get(G.name, np.full(G.dim, 0.5)), 0.5)
+        eta = m + s * rng.standard_normal((len(g_world_agent), G.dim))
+        return self.actuation.project(eta)
+
+
+class LICUnderactuated(Law):
+    """Section 5: (5:control:form), (5:Vk), (v_kforleft) with the applied ξ in (4A), for a general (a, B)."""
+
+    name = "lic_underactuated"
+    equations = "(5:control:form), (5:Vk), (DVkt), (v_kforleft), (4A:consensus)"
+
+    @property
+    def aux_dim(self):
+        return self.group.dim
+
+    @property
+    def aux_labels(self):
+        return tuple(f"eta{i}" for i in range(self.group.dim))
+
+    def control_from_eta(self, eta: np.ndarray) -> np.ndarray:
+        act = self.actuation
+        pi = act.project(eta)
+        f = self.group.coad(eta, eta - pi) @ act.B  # f(η) = Bᵀ <η, η − Π_C η> (SPEC.md E11)
+        u = (eta - act.a) @ act.B - self.gains.k_p * f
+        return act.a + u @ act.B.T
+
+    def control(self, aux, nb):
+        return self.control_from_eta(self.eta_left(aux))
+
+    def consensus(self, aux, nb):
+        return self._cons_algebra(aux, nb)
+
+    def transport(self, aux, h):
+        return self._transport_algebra(aux, h)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        # η_k(0) = Π_C(m + s n_k) in the body frame: each agent starts estimating a velocity it can apply.
+        G = self.group
+        m, s = self._mean_spread(mean, spread, self.actuation.a + self.actuation.B.sum(axis=1) * 0.5, 0.5)
+        return self.actuation.project(m + s * rng.standard_normal((len(g_world_agent), G.dim)))
+
+
+class SE3SteeringLinear(LICUnderactuated):
+    """Steering on SE(3) in linear motion: (SE3:uk) with (SE3:cons1); aux η_v ∈ R³ (η_ω ≡ 0)."""
+
+    name = "se3_steering_linear"
+    equations = "(SE3:uk), (SE3:cons1)"
+    groups = ("SE3",)
+    aux_dim = 3
+    aux_labels = ("eta_v1", "eta_v2", "eta_v3")
+
+    @classmethod
+    def default_actuation(cls, group):
+        return steering_actuation(group)
+
+    def eta_left(self, aux):
+        return np.concatenate([aux, np.zeros_like(aux)], axis=-1)
+
+    def consensus(self, aux, nb):
+        return nb.sum(_vec(nb.lam[:, :3, :3], nb.aux) - aux[nb.dst])
+
+    def transport(self, aux, h):
+        return _vec_t(h[..., :3, :3], aux)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        m, s = self._mean_spread(mean, spread, np.zeros(3), 1.0)
+        return m + s * rng.standard_normal((len(g_world_agent), 3))
+
+
+class SE3SteeringHelical(LICUnderactuated):
+    """Steering on SE(3), helical/circular motion: (SE3:uk) with the αβγ consensus of Section 5.2."""
+
+    name = "se3_steering_helical"
+    equations = "(SE3:uk), αβγ consensus (Section 5.2)"
+    groups = ("SE3",)
+    aux_dim = 9
+    aux_labels = ("alpha1", "alpha2", "alpha3", "beta1", "beta2", "beta3", "gamma1", "gamma2", "gamma3")
+
+    @classmethod
+    def default_actuation(cls, group):
+        return steering_actuation(group)
+
+    def eta_left(self, aux):
+        al, be, ga = aux[..., 0:3], aux[..., 3:6], aux[..., 6:9]
+        return np.concatenate([ga + np.cross(be, al), al], axis=-1)
+
+    def consensus(self, aux, nb):
+        R, p = nb.lam[:, :3, :3], nb.lam[:, :3, 3]
+        mine = aux[nb.dst]
+        al = _vec(R, nb.aux[:, 0:3]) - mine[:, 0:3]
+        be = _vec(R, nb.aux[:, 3:6]) + p - mine[:, 3:6]  # λ acting on the point β_j
+        ga = _vec(R, nb.aux[:, 6:9]) - mine[:, 6:9]
+        return nb.sum(np.concatenate([al, be, ga], axis=-1))
+
+    def transport(self, aux, h):
+        R, p = h[..., :3, :3], h[..., :3, 3]
+        return np.concatenate(
+            [_vec_t(R, aux[..., 0:3]), _vec_t(R, aux[..., 3:6] - p), _vec_t(R, aux[..., 6:9])], axis=-1)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        # α^r_k(0) = (0, 0, 0.5) + 0.3 n_k (world), β = 0, γ = e1 (SPEC.md A.5): V_k(0) = 0.
+        n = len(g_world_agent)
+        m = np.asarray([0.0, 0.0, 0.5] if mean is None else mean, dtype=float)
+        if m.shape != (3,):
+            raise ValueError(f"init.aux_mean: the αβγ law takes the mean of α^r (3 components), got {m.shape}")
+        s = 0.3 if spread is None else float(spread)
+        alpha_r = m + s * rng.standard_normal((n, 3))
+        alpha = _vec_t(g_world_agent[:, :3, :3], alpha_r)
+        return np.concatenate([alpha, np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0], (n, 1))], axis=-1)
+
+
+_J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+class SE2Steering(LICUnderactuated):
+    """Steering on SE(2) (Remark 4), planar αβγ: aux (α, β1, β2, γ1, γ2) in the body frame."""
+
+    name = "se2_steering"
+    equations = "Remark 4, planar αβγ (SPEC.md A.2 (8))"
+    groups = ("SE2",)
+    aux_dim = 5
+    aux_labels = ("alpha", "beta1", "beta2", "gamma1", "gamma2")
+
+    @classmethod
+    def default_actuation(cls, group):
+        return steering_actuation(group)
+
+    def eta_left(self, aux):
+        al, be, ga = aux[..., 0], aux[..., 1:3], aux[..., 3:5]
+        v = ga - al[..., None] * (be @ _J2.T)
+        return np.concatenate([v, al[..., None]], axis=-1)
+
+    def consensus(self, aux, nb):
+        R, p = nb.lam[:, :2, :2], nb.lam[:, :2, 2]
+        mine = aux[nb.dst]
+        al = nb.aux[:, 0:1] - mine[:, 0:1]
+        be = _vec(R, nb.aux[:, 1:3]) + p - mine[:, 1:3]
+        ga = _vec(R, nb.aux[:, 3:5]) - mine[:, 3:5]
+        return nb.sum(np.concatenate([al, be, ga], axis=-1))
+
+    def transport(self, aux, h):
+        R, p = h[..., :2, :2], h[..., :2, 2]
+        return np.concatenate(
+            [aux[..., 0:1], _vec_t(R, aux[..., 1:3] - p), _vec_t(R, aux[..., 3:5])], axis=-1)
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        # α_k(0) ~ U(0.2, 1), β = 0, γ = e1 (SPEC.md A.5). mean/spread set the centre and half-width of α.
+        n = len(g_world_agent)
+        lo, hi = 0.2, 1.0
+        if mean is not None or spread is not None:
+            c = 0.6 if mean is None else float(np.asarray(mean, dtype=float).reshape(-1)[0])
+            w = 0.4 if spread is None else float(spread)
+            lo, hi = c - w, c + w
+        alpha = rng.uniform(lo, hi, n)
+        return np.column_stack([alpha, np.zeros((n, 2)), np.tile([1.0, 0.0], (n, 1))])
+
+
+class SE2CircleEstimator(SE2Steering):
+    """SE(2) steering with a fixed turning rate ω0 known to all (the SPL setting): aux is the body-frame
+    centre estimate β, x_k = r_k + R_k β_k; u_k = ω0 (1 − k_p β_k1) = ω0 (1 + k_p <c_k − x_k, e^{iθ_k}>)."""
+
+    name = "se2_circle_estimator"
+    equations = "Remark 4 with α ≡ ω0, γ ≡ 0 (SPEC.md A.2 (8), estimator form)"
+    aux_dim = 2
+    aux_labels = ("beta1", "beta2")
+
+    def __init__(self, group, *, gains=None, actuation=None, omega0=None):
+        super().__init__(group, gains=gains, actuation=actuation, omega0=0.5 if omega0 is None else omega0)
+        if self.omega0 == 0.0:
+            raise ValueError("omega0: the circle estimator needs a non-zero turning rate")
+
+    def _full(self, aux):
+        n = aux.shape[:-1]
+        return np.concatenate([np.full((*n, 1), self.omega0), aux, np.zeros((*n, 2))], axis=-1)
+
+    def eta_left(self, aux):
+        return super().eta_left(self._full(aux))
+
+    def consensus(self, aux, nb):
+        R, p = nb.lam[:, :2, :2], nb.lam[:, :2, 2]
+        return nb.sum(_vec(R, nb.aux) + p - aux[nb.dst])
+
+    def transport(self, aux, h):
+        return _vec_t(h[..., :2, :2], aux - h[..., :2, 2])
+
+    def init_aux(self, g_world_agent, rng, *, mean=None, spread=None):
+        # β_k(0) = e2/ω0: x_k(0) = c_k(0), each agent's own circle centre.
+        return np.tile([0.0, 1.0 / self.omega0], (len(g_world_agent), 1))
+
+
+LAWS: dict[str, type[Law]] = {
+    cls.name: cls
+    for cls in (RICConsensus, LICConsensus, TCGeneral, TCBiInvariant, LICUnderactuated, SE3SteeringLinear,
+                SE3SteeringHelical, SE2Steering, SE2CircleEstimator)
+}
+
+
+def get_law(name: str) -> type[Law]:
+    try:
+        return LAWS[name]
+    except KeyError:
+        raise ValueError(f"unknown law {name!r}; expected one of {', '.join(LAWS)}") from None
+
+
+# For the SO(3) and under-actuated forms that are instances of the laws above.
+SO3_UNDERACTUATED = {
+    # (5a) ω = u1 e1 + u2 e2
+    "u1e1+u2e2": Actuation.of([0.0, 0.0, 0.0], [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]),
+    # (5b) ω = e1 + u2 e2
+    "e1+u2e2": Actuation.of([1.0, 0.0, 0.0], [[0.0], [1.0], [0.0]]),
+}
