@@ -1,0 +1,324 @@
+"""Scenario files: TOML decoded strictly into frozen msgspec Structs.
+
+Unknown keys are rejected and every error names the field path (``$.graph.kind``) and what was expected,
+because a typo in a fleet's scenario must not silently fall back to a default.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+import numpy as np
+
+from swarm._laws import SO3_UNDERACTUATED, Actuation, Gains, Law, get_law, steering_actuation
+from swarm._lie import LieGroup, get_group
+
+__all__ = [
+    "ActuationSpec",
+    "GainsSpec",
+    "GraphSpec",
+    "InitSpec",
+    "Scenario",
+    "ScenarioError",
+    "ScheduleSpec",
+    "builtin_scenarios",
+    "decode_scenario",
+    "initial_state",
+    "load_scenario",
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names the offending field."""
+
+
+class _Spec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class GainsSpec(_Spec):
+    k_c: float = 1.0
+    k_p: float = 1.0
+
+
+class ActuationSpec(_Spec):
+    """Either a named preset or an explicit affine set C = a + range B (B: n rows, m orthonormal columns)."""
+
+    preset: Literal["full", "steering", "u1e1+u2e2", "e1+u2e2"] | None = None
+    a: list[float] | None = None
+    B: list[list[float]] | None = None
+
+
+Edge = tuple[int, int]  # (j, k): j sends to k, j ⇝ k
+
+
+class ScheduleSpec(_Spec):
+    """How the graph changes in time. `periodic`: the edge classes are active one at a time, each for
+    `dwell_s`, cyclically. Classes are given explicitly, or the base edges are split by source k mod
+    `n_classes` (the SPEC.md A.5 switching digraph)."""
+
+    kind: Literal["fixed", "periodic"] = "fixed"
+    classes: list[list[Edge]] | None = None
+    n_classes: int = 3
+    dwell_s: float = 1.0
+
+
+class GraphSpec(_Spec):
+    kind: Literal["ring", "complete", "path", "star", "tree", "random", "edges", "switch"] = "ring"
+    directed: bool = False  # for ring/path/star/tree: one direction only (parent/predecessor ⇝ child)
+    edges: list[Edge] | None = None  # kind = "edges"
+    p: float = 0.3  # kind = "random": probability of each directed link
+    seed: int | None = None  # kind = "random": defaults to the scenario seed
+    schedule: ScheduleSpec = msgspec.field(default_factory=ScheduleSpec)
+
+
+class InitSpec(_Spec):
+    position_scale: float = 3.0  # positions uniform in [−s, s]^n
+    poses: list[list[list[float]]] | None = None  # explicit (N, d, d) homogeneous matrices
+    aux: list[list[float]] | None = None  # explicit (N, m) auxiliary states, body frame
+    aux_mean: list[float] | None = None
+    aux_spread: float | None = None
+
+
+class ConvergenceSpec(_Spec):
+    eps: float = 1e-3  # a run has coordinated when the law's target error stays below eps
+    length_scale_m: float = 1.0  # L of the weighted norm on se(n)
+
+
+class Scenario(_Spec):
+    name: str
+    group: str
+    law: str
+    n_agents: int
+    duration_s: float
+    dt_s: float = 0.01
+    seed: int = 0
+    description: str = ""
+    omega0: float | None = None  # se2_circle_estimator: the common turning rate
+    gains: GainsSpec = msgspec.field(default_factory=GainsSpec)
+    actuation: ActuationSpec = msgspec.field(default_factory=ActuationSpec)
+    graph: GraphSpec = msgspec.field(default_factory=GraphSpec)
+    init: InitSpec = msgspec.field(default_factory=InitSpec)
+    convergence: ConvergenceSpec = msgspec.field(default_factory=ConvergenceSpec)
+    record_every: int = 1
+
+    # -- derived --------------------------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+    def lie_group(self) -> type[LieGroup]:
+        return get_group(self.group)
+
+    def actuation_set(self) -> Actuation | None:
+        G = self.lie_group()
+        spec = self.actuation
+        if spec.preset is not None and (spec.a is not None or spec.B is not None):
+            raise ScenarioError("actuation: give either `preset` or `a` and `B`, not both")
+        if spec.preset == "full":
+            return Actuation.full(G.dim)
+        if spec.preset == "steering":
+            try:
+                return steering_actuation(G)
+            except ValueError as exc:
+                raise ScenarioError(f"actuation.preset: {exc}") from None
+        if spec.preset in SO3_UNDERACTUATED:
+            if G.name != "SO3":
+                raise ScenarioError(f"actuation.preset: {spec.preset!r} is an SO3 actuation, group is {G.name}")
+            return SO3_UNDERACTUATED[spec.preset]
+        if spec.a is None and spec.B is None:
+            return None
+        if spec.a is None or spec.B is None:
+            raise ScenarioError("actuation: an explicit actuation needs both `a` and `B`")
+        B = np.asarray(spec.B, dtype=float)
+        if len(spec.a) != G.dim or B.ndim != 2 or B.shape[0] != G.dim:
+            raise ScenarioError(f"actuation: {G.name} needs `a` of length {G.dim} and `B` with {G.dim} rows")
+        try:
+            return Actuation.of(spec.a, B)
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
+
+    def build_law(self) -> Law:
+        try:
+            cls = get_law(self.law)
+            return cls(self.lie_group(), gains=Gains(k_c=self.gains.k_c, k_p=self.gains.k_p),
+                       actuation=self.actuation_set(), omega0=self.omega0)
+        except ScenarioError:
+            raise
+        except ValueError as exc:
+            raise ScenarioError(f"law: {exc}") from None
+
+    def rng(self, stream: str) -> np.random.Generator:
+        """Independent seeded streams per purpose, so adding one never shifts another."""
+        key = {"poses": 0, "aux": 1, "graph": 2, "channel": 3}[stream]
+        return np.random.default_rng(np.random.SeedSequence([self.seed, key]))
+
+    def to_toml(self) -> str:
+        return _to_toml(msgspec.to_builtins(self))
+
+
+def _validate(sc: Scenario) -> Scenario:
+    """Semantic checks msgspec's types cannot express; each error names its field."""
+    if sc.n_agents < 1:
+        raise ScenarioError(f"n_agents: must be ≥ 1, got {sc.n_agents}")
+    for name in ("dt_s", "duration_s"):
+        v = getattr(sc, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ScenarioError(f"{name}: must be a positive finite number, got {v}")
+    if sc.duration_s < sc.dt_s:
+        raise ScenarioError(f"duration_s: shorter than one step ({sc.duration_s} < dt_s = {sc.dt_s})")
+    if sc.record_every < 1:
+        raise ScenarioError(f"record_every: must be ≥ 1, got {sc.record_every}")
+    for name in ("k_c", "k_p"):
+        v = getattr(sc.gains, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ScenarioError(f"gains.{name}: must be a finite number ≥ 0, got {v}")
+    try:
+        G = sc.lie_group()
+    except ValueError as exc:
+        raise ScenarioError(f"group: {exc}") from None
+    law = sc.build_law()
+    n, d = sc.n_agents, G.matrix_dim
+    g = sc.graph
+    if g.kind == "edges" and not g.edges:
+        raise ScenarioError("graph.edges: required (a list of [j, k] pairs, j ⇝ k) when graph.kind = 'edges'")
+    if g.kind != "edges" and g.edges is not None:
+        raise ScenarioError(f"graph.edges: only used with graph.kind = 'edges', not {g.kind!r}")
+    if not 0.0 <= g.p <= 1.0:
+        raise ScenarioError(f"graph.p: a probability in [0, 1], got {g.p}")
+    all_edges = list(g.edges or []) + [e for c in (g.schedule.classes or []) for e in c]
+    for j, k in all_edges:
+        if not (0 <= j < n and 0 <= k < n) or j == k:
+            raise ScenarioError(f"graph: edge [{j}, {k}] must join two distinct agents in 0..{n - 1}")
+    s = g.schedule
+    if s.kind == "periodic":
+        if not (math.isfinite(s.dwell_s) and s.dwell_s > 0):
+            raise ScenarioError(f"graph.schedule.dwell_s: must be positive, got {s.dwell_s}")
+        if s.classes is None and s.n_classes < 1:
+            raise ScenarioError(f"graph.schedule.n_classes: must be ≥ 1, got {s.n_classes}")
+    elif s.classes is not None:
+        raise ScenarioError("graph.schedule.classes: only used with graph.schedule.kind = 'periodic'")
+    if g.kind == "switch" and s.kind == "fixed":
+        pass  # `switch` alone means the SPEC.md A.5 schedule; topology fills in the periodic classes
+    ini = sc.init
+    if ini.poses is not None:
+        P = np.asarray(ini.poses, dtype=float)
+        if P.shape != (n, d, d):
+            raise ScenarioError(f"init.poses: expected {n} matrices of {d}×{d} for {G.name}, got shape {P.shape}")
+        try:
+            G.validate(P)
+        except ValueError as exc:
+            raise ScenarioError(f"init.poses: {exc}") from None
+    if ini.aux is not None:
+        A = np.asarray(ini.aux, dtype=float)
+        if A.shape != (n, law.aux_dim):
+            raise ScenarioError(f"init.aux: law {law.name!r} needs {n} rows of {law.aux_dim} "
+                                f"({', '.join(law.aux_labels)}), got shape {A.shape}")
+        if not np.all(np.isfinite(A)):
+            raise ScenarioError("init.aux: non-finite value")
+        _check_aux_in_C(sc, law, A)
+    if not (math.isfinite(ini.position_scale) and ini.position_scale >= 0):
+        raise ScenarioError(f"init.position_scale: must be ≥ 0, got {ini.position_scale}")
+    if sc.law == "se2_circle_estimator" and sc.omega0 == 0.0:
+        raise ScenarioError("omega0: the circle estimator needs a non-zero turning rate")
+    if sc.omega0 is not None and sc.law != "se2_circle_estimator":
+        raise ScenarioError(f"omega0: only used by law 'se2_circle_estimator', not {sc.law!r}")
+    return sc
+
+
+def _check_aux_in_C(sc: Scenario, law: Law, aux: np.ndarray) -> None:
+    # Laws whose auxiliary *is* the applied velocity (or the consensus velocity of Theorem 2) need it in C.
+    if law.name in ("ric", "tc_biinvariant", "lic_underactuated") and not law.actuation.is_full:
+        bad = np.flatnonzero(law.actuation.residual(law.eta_left(aux)) > 1e-9)
+        if bad.size:
+            raise ScenarioError(f"init.aux: row {int(bad[0])} lies outside the actuation set C = a + range B, "
+                                f"which law {law.name!r} needs η_k(0) ∈ C for")
+
+
+def decode_scenario(data: bytes | str, *, source: str = "<scenario>") -> Scenario:
+    try:
+        raw = tomllib.loads(data.decode() if isinstance(data, bytes) else data)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        sc = msgspec.convert(raw, Scenario, strict=False)
+    except msgspec.ValidationError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    try:
+        return _validate(sc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    root = resources.files("swarm") / "scenarios"
+    return {Path(p.name).stem: Path(str(p)) for p in sorted(root.iterdir(), key=lambda p: p.name)
+            if p.name.endswith(".toml")}
+
+
+def load_scenario(name_or_path: str | Path, **overrides) -> Scenario:
+    """A scenario from a TOML path or a built-in name; `overrides` replace top-level fields."""
+    path = Path(name_or_path)
+    builtins = builtin_scenarios()
+    if not path.exists():
+        if str(name_or_path) not in builtins:
+            raise ScenarioError(f"no scenario file {str(name_or_path)!r} and no built-in of that name "
+                                f"(built-ins: {', '.join(builtins)})")
+        path = builtins[str(name_or_path)]
+    sc = decode_scenario(path.read_bytes(), source=str(path))
+    if overrides:
+        sc = _validate(msgspec.structs.replace(sc, **overrides))
+    return sc
+
+
+def _to_toml(obj: dict, prefix: str = "") -> str:
+    """Enough TOML to round-trip a Scenario (nested tables of scalars and lists)."""
+    scalars, tables = [], []
+    for key, val in obj.items():
+        if val is None:
+            continue
+        if isinstance(val, dict):
+            tables.append((key, val))
+        else:
+            scalars.append(f"{key} = {_toml_value(val)}")
+    out = "\n".join(scalars)
+    for key, val in tables:
+        name = f"{prefix}{key}"
+        body = _to_toml(val, prefix=f"{name}.")
+        out += f"\n\n[{name}]\n{body}" if body else ""
+    return out.strip() + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def initial_state(sc: Scenario, law: Law | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(g_world_agent (N, d, d), aux (N, m)) at t = 0: explicit values, or drawn from the seeded streams.
+
+    The world, every agent and the reference swarm call this with the same scenario and get the same
+    numbers; an agent keeps only its own row."""
+    law = law or sc.build_law()
+    G = sc.lie_group()
+    if sc.init.poses is not None:
+        g0 = G.validate(np.asarray(sc.init.poses, dtype=float))
+    else:
+        g0 = G.random(sc.rng("poses"), (sc.n_agents,), position_scale=sc.init.position_scale)
+    if sc.init.aux is not None:
+        aux0 = np.asarray(sc.init.aux, dtype=float)
+    else:
+        aux0 = law.init_aux(g0, sc.rng("aux"), mean=sc.init.aux_mean, spread=sc.init.aux_spread)
+    return g0, aux0

@@ -1,0 +1,31 @@
+"""Scenario schema: TOML → frozen Structs, unknown keys rejected, errors name the field."""
+
+from swarm._scenario import (
+    ActuationSpec,
+    ConvergenceSpec,
+    GainsSpec,
+    GraphSpec,
+    InitSpec,
+    Scenario,
+    ScenarioError,
+    ScheduleSpec,
+    builtin_scenarios,
+    decode_scenario,
+    initial_state,
+    load_scenario,
+)
+
+__all__ = [
+    "ActuationSpec",
+    "ConvergenceSpec",
+    "GainsSpec",
+    "GraphSpec",
+    "InitSpec",
+    "Scenario",
+    "ScenarioError",
+    "ScheduleSpec",
+    "builtin_scenarios",
+    "decode_scenario",
+    "initial_state",
+    "load_scenario",
+]

@@ -1,0 +1,5 @@
+"""The `trajectory.npz` contract."""
+
+from swarm._trajectory import Trajectory
+
+__all__ = ["Trajectory"]
