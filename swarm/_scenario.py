@@ -110,7 +110,7 @@ class Scenario(_Spec):
     # -- derived --------------------------------------------------------------------------------
     @property
     def n_steps(self) -> int:
-        return int(round(self.duration_s / self.dt_s))
+        return round(self.duration_s / self.dt_s)
 
     def lie_group(self) -> type[LieGroup]:
         return get_group(self.group)

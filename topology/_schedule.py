@@ -54,7 +54,7 @@ class PeriodicSchedule(Schedule):
 
     def edges_at(self, step, *, dt_s):
         # Round to the step grid: 1.0 / 0.01 must be exactly 100 steps, not 99.999….
-        steps_per_class = max(1, int(round(self.dwell_s / dt_s)))
+        steps_per_class = max(1, round(self.dwell_s / dt_s))
         return self.classes[(step // steps_per_class) % len(self.classes)]
 
     def union(self):
