@@ -119,7 +119,7 @@ def test_so3_biinvariant_is_eq_4_SO3a():
 
 def test_so3_underactuated_forms():
     # (5a): ω = η + P12 (k_p η × Σ Q_kᵀQ_j η_j)
-    G, law, g, aux, nb, edges = _setup("tc_biinvariant", "SO3", SO3_UNDERACTUATED["u1e1+u2e2"])
+    _G, law, g, aux, nb, edges = _setup("tc_biinvariant", "SO3", SO3_UNDERACTUATED["u1e1+u2e2"])
     s = _so3_sum(g, aux, edges)
     expected = aux + (law.gains.k_p * np.cross(aux, s)) @ np.diag([1.0, 1.0, 0.0])
     np.testing.assert_allclose(law.control(aux, nb), expected, atol=1e-12)
@@ -133,7 +133,7 @@ def test_so3_underactuated_forms():
 
 
 def test_se3_steering_closed_forms():
-    G, law, g, aux, nb, _ = _setup("se3_steering_helical", "SE3", None)
+    _G, law, g, aux, nb, _ = _setup("se3_steering_helical", "SE3", None)
     al, be, ga = aux[:, 0:3], aux[:, 3:6], aux[:, 6:9]
     u = al + law.gains.k_p * np.cross([1.0, 0, 0], ga + np.cross(be, al))
     np.testing.assert_allclose(law.control(aux, nb), np.column_stack([np.tile([1.0, 0, 0], (len(g), 1)), u]),
