@@ -166,6 +166,8 @@ class Law:
     groups: ClassVar[tuple[str, ...] | None] = None  # groups it is defined on; None = any
     needs_full_actuation: ClassVar[bool] = False
     needs_relative_poses: ClassVar[bool] = True
+    target: ClassVar[str] = "LIC"  # the coordination the law achieves: RIC, LIC or TC
+    aux_kind: ClassVar[str] = "eta_r"  # how its auxiliaries agree: eta_r, eta_l, abg (inertial αβγ)
 
     def __init__(self, group: type[LieGroup], *, gains: Gains | None = None,
                  actuation: Actuation | None = None, omega0: float | None = None) -> None:
@@ -243,6 +245,8 @@ class RICConsensus(Law):
     name = "ric"
     equations = "(L0)"
     needs_relative_poses = False
+    target = "RIC"
+    aux_kind = "eta_l"
 
     @property
     def aux_dim(self):
@@ -272,6 +276,8 @@ class LICConsensus(RICConsensus):
     equations = "(L1)"
     needs_full_actuation = True
     needs_relative_poses = True
+    target = "LIC"
+    aux_kind = "eta_r"
 
     def consensus(self, aux, nb):
         return self._cons_algebra(aux, nb)
@@ -283,6 +289,7 @@ class TCGeneral(Law):
     name = "tc_general"
     equations = "(4:control_form), (v_kfortotal), (4A:consensus)"
     needs_full_actuation = True
+    target = "TC"
     _default_mean: ClassVar[dict[str, list[float]]] = {
         "SO3": [0.6, 0.0, 0.8], "SE2": [0.5, 0.0, 0.8], "SE3": [0.3, 0.0, 0.0, 0.6, 0.0, 0.8],
     }
@@ -319,6 +326,8 @@ class TCBiInvariant(Law):
 
     name = "tc_biinvariant"
     equations = "(4:control_form), (4B:cons), (4B:vk), (4:SO3a)"
+    target = "TC"
+    aux_kind = "eta_l"
     _default_mean: ClassVar[dict[str, list[float]]] = {
         "SO3": [0.6, 0.0, 0.8], "SE2": [0.5, 0.0, 0.8], "SE3": [0.3, 0.0, 0.0, 0.6, 0.0, 0.8],
     }
@@ -418,6 +427,7 @@ class SE3SteeringHelical(LICUnderactuated):
     name = "se3_steering_helical"
     equations = "(SE3:uk), αβγ consensus (Section 5.2)"
     groups = ("SE3",)
+    aux_kind = "abg"
     aux_dim = 9
     aux_labels = ("alpha1", "alpha2", "alpha3", "beta1", "beta2", "beta3", "gamma1", "gamma2", "gamma3")
 
@@ -463,6 +473,8 @@ class SE2Steering(LICUnderactuated):
     name = "se2_steering"
     equations = "Remark 4, planar αβγ (SPEC.md A.2 (8))"
     groups = ("SE2",)
+    target = "TC"  # on SE(2) under-actuated LIC is TC (Remark 4)
+    aux_kind = "abg"
     aux_dim = 5
     aux_labels = ("alpha", "beta1", "beta2", "gamma1", "gamma2")
 
@@ -508,6 +520,7 @@ class SE2CircleEstimator(SE2Steering):
     equations = "Remark 4 with α ≡ ω0, γ ≡ 0 (SPEC.md A.2 (8), estimator form)"
     aux_dim = 2
     aux_labels = ("beta1", "beta2")
+    aux_kind = "centre"
 
     def __init__(self, group, *, gains=None, actuation=None, omega0=None):
         super().__init__(group, gains=gains, actuation=actuation, omega0=0.5 if omega0 is None else omega0)

@@ -7,6 +7,7 @@ because a typo in a fleet's scenario must not silently fall back to a default.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -248,11 +249,33 @@ def decode_scenario(data: bytes | str, *, source: str = "<scenario>") -> Scenari
     try:
         sc = msgspec.convert(raw, Scenario, strict=False)
     except msgspec.ValidationError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+        raise ScenarioError(f"{source}: {_field_error(str(exc))}") from None
     try:
         return _validate(sc)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+_STRUCT_AT = {"": Scenario, "gains": GainsSpec, "actuation": ActuationSpec, "graph": GraphSpec,
+              "graph.schedule": ScheduleSpec, "init": InitSpec, "convergence": ConvergenceSpec}
+
+
+def _field_error(msg: str) -> str:
+    """msgspec's "… - at `$.graph`" as "graph.kindd: unknown field (allowed: …)": the field first."""
+    m = re.fullmatch(r"(?s)(.*?)(?: - at `\$(.*)`)?", msg)
+    text, path = m.group(1), (m.group(2) or "").lstrip(".")
+    path = re.sub(r"\[(\d+)\]", r"[\1]", path)
+    unknown = re.fullmatch(r"Object contains unknown field `(.+)`", text)
+    if unknown:
+        where = f"{path}.{unknown.group(1)}" if path else unknown.group(1)
+        spec = _STRUCT_AT.get(path)
+        allowed = f" (allowed: {', '.join(spec.__struct_fields__)})" if spec else ""
+        return f"{where}: unknown field{allowed}"
+    missing = re.fullmatch(r"Object missing required field `(.+)`", text)
+    if missing:
+        where = f"{path}.{missing.group(1)}" if path else missing.group(1)
+        return f"{where}: required field missing"
+    return f"{path}: {text[0].lower() + text[1:]}" if path else text
 
 
 def builtin_scenarios() -> dict[str, Path]:

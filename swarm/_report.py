@@ -1,0 +1,99 @@
+"""The convergence report of a run: which errors converged, when and how fast, and the limit motion."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import _metrics as M  # noqa: N812 -- reads like the maths
+from swarm._scenario import Scenario
+from swarm._trajectory import Trajectory
+
+__all__ = ["ConvergenceReport", "convergence_report", "error_series", "limit_geometry"]
+
+
+@dataclass(frozen=True)
+class ConvergenceReport:
+    coordinated: bool
+    target: str  # the error the law is judged by, e.g. "E_TC"
+    eps: float
+    t_coordinated_s: float | None
+    rows: list[M.ConvergenceRow]
+    geometry: dict[str, float] = field(default_factory=dict)
+    text: str = ""
+
+    def to_dict(self) -> dict:
+        def clean(x):
+            return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+        return {
+            "coordinated": self.coordinated, "target": self.target, "eps": self.eps,
+            "t_coordinated_s": clean(self.t_coordinated_s),
+            "errors": [{"metric": r.name, "initial": clean(r.initial), "final": clean(r.final),
+                        "t_eps_s": {f"{k:g}": clean(v) for k, v in r.t_eps_s.items()},
+                        "rate_per_s": clean(r.rate_per_s)} for r in self.rows],
+            "geometry": {k: clean(float(v)) for k, v in self.geometry.items()},
+        }
+
+
+def error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
+    """Every error that applies to the scenario's law, one value per recorded sample."""
+    G = sc.lie_group()
+    law = sc.build_law()
+    L = sc.convergence.length_scale_m
+    g, xi, aux = traj.g, traj.xi, traj.aux
+    out: dict[str, np.ndarray] = {}
+    ric = M.e_ric(G, xi, length_scale_m=L)
+    lic = M.e_lic(G, g, xi, length_scale_m=L)
+    out["E_RIC"], out["E_LIC"], out["E_TC"] = ric, lic, np.maximum(ric, lic)
+    if law.aux_kind == "eta_r":
+        out["E_eta_r"] = M.eta_disagreement_right(G, g, law.eta_left(aux), length_scale_m=L)
+    elif law.aux_kind == "eta_l":
+        out["E_eta_l"] = M.eta_disagreement_left(law.eta_left(aux), G=G, length_scale_m=L)
+    elif law.aux_kind == "abg":
+        for name, e in M.abg_disagreement(G, g, aux).items():
+            out[f"E_{name}_r"] = e
+    elif law.aux_kind == "centre":
+        out["E_centre_estimate"] = M.eta_disagreement_left(G.translation(g) + np.einsum(
+            "...ij,...j->...i", G.rotation(g), aux))
+    if not law.actuation.is_full:
+        out["max V_k"] = M.lyapunov_vk(law.eta_left(aux), law.actuation.a, law.actuation.B).max(axis=-1)
+    return out
+
+
+def limit_geometry(sc: Scenario, traj: Trajectory) -> dict[str, float]:
+    """The common motion at the end of the run, where it has a closed form (SPEC.md C.7)."""
+    G = sc.lie_group()
+    g, xi = traj.g[-1], traj.xi[-1]
+    if G.name == "SE2":
+        fit = M.se2_circle_centres(G, g, xi)
+        c = np.nanmean(fit.centres_m, axis=0)
+        return {"centre_x_m": c[0], "centre_y_m": c[1], "radius_m": float(np.nanmean(fit.radius_m)),
+                "turning_rate_rad_s": float(np.mean(fit.omega_rad_s)), "E_centre_m": float(fit.e_centre_m)}
+    if G.name == "SE3":
+        fit = M.se3_helix_from_velocity(G, g, xi)
+        return {"rate_rad_s": float(np.mean(fit.rate_rad_s)), "radius_m": float(np.nanmean(fit.radius_m)),
+                "pitch_m_per_rev": float(np.nanmean(fit.pitch_m_per_rev))}
+    if G.name == "SO3":
+        w = M.xi_right(G, g, xi)
+        return {"rate_rad_s": float(np.mean(np.linalg.norm(w, axis=-1)))}
+    return {}
+
+
+def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
+    law = sc.build_law()
+    eps = sc.convergence.eps
+    series = error_series(sc, traj)
+    target = f"E_{law.target}"
+    rows = M.convergence_table({k: (traj.t, v) for k, v in series.items()}, eps=(1e-2, eps) if eps < 1e-2 else (eps,))
+    t_c = M.t_eps(traj.t, series[target], eps)
+    coordinated = t_c is not None
+    geometry = limit_geometry(sc, traj)
+    verdict = (f"COORDINATED: {target} < {eps:g} from t = {t_c:.2f} s" if coordinated
+               else f"NOT COORDINATED: {target} = {series[target][-1]:.3g} ≥ {eps:g} at the end of the run")
+    geo = "  ".join(f"{k} = {v:.4g}" for k, v in geometry.items())
+    text = "\n".join([f"{sc.name}: {law.describe()}, N = {sc.n_agents}, graph {sc.graph.kind}",
+                      M.format_table(rows), *( [f"limit motion: {geo}"] if geo else []), verdict])
+    return ConvergenceReport(coordinated, target, eps, t_c, rows, geometry, text)

@@ -1,0 +1,5 @@
+"""Convergence reports of a trajectory."""
+
+from swarm._report import ConvergenceReport, convergence_report, error_series, limit_geometry
+
+__all__ = ["ConvergenceReport", "convergence_report", "error_series", "limit_geometry"]

@@ -1,0 +1,142 @@
+"""Scenario files: every built-in loads; every malformed file gets one clear error naming the field."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from swarm.scenario import Scenario, ScenarioError, builtin_scenarios, decode_scenario, initial_state, load_scenario
+from swarm.trajectory import Trajectory
+
+BASE = """
+name = "t"
+group = "SE2"
+law = "se2_steering"
+n_agents = 4
+duration_s = 1.0
+"""
+
+
+def test_builtins_cover_every_law_and_group():
+    scs = [load_scenario(n) for n in builtin_scenarios()]
+    from swarm.laws import LAWS
+
+    assert {s.law for s in scs} == set(LAWS)
+    assert {s.group for s in scs} >= {"SO3", "SE2", "SE3"}
+    assert any(s.graph.kind == "switch" for s in scs)
+
+
+def test_roundtrip_through_toml():
+    for name in builtin_scenarios():
+        sc = load_scenario(name)
+        assert decode_scenario(sc.to_toml()) == sc
+
+
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [
+        ("colour = 'red'", "colour"),
+        ("[gains]\nk_c = 'fast'", "gains.k_c"),
+        ("[graph]\nkind = 'hexagon'", "graph.kind"),
+        ("[graph]\nkindd = 'ring'", "graph.kindd"),
+        ("[init]\naux = [[1.0, 2.0]]", "init.aux"),
+        ("[init]\nposes = [[[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]]]", "init.poses"),
+        ("[graph]\nkind = 'edges'", "graph.edges"),
+        ("[graph]\nkind = 'edges'\nedges = [[0, 9]]", "graph"),
+        ("[actuation]\npreset = 'e1+u2e2'", "actuation.preset"),
+        ("[graph.schedule]\nkind = 'periodic'\ndwell_s = -1.0", "graph.schedule.dwell_s"),
+    ],
+)
+def test_malformed_scenario_names_the_field(extra, field):
+    with pytest.raises(ScenarioError) as err:
+        decode_scenario(BASE + extra)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert field in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("replace", "field"),
+    [
+        (("n_agents = 4", "n_agents = 0"), "n_agents"),
+        (("duration_s = 1.0", "duration_s = 1.0\ndt_s = 0.0"), "dt_s"),
+        (("duration_s = 1.0", "duration_s = 1.0\ndt_s = -0.01"), "dt_s"),
+        (("n_agents = 4", "n_agents = 'four'"), "n_agents"),
+        (('group = "SE2"', 'group = "SE7"'), "group"),
+        (('law = "se2_steering"', 'law = "flocking"'), "law"),
+        (('group = "SE2"', 'group = "SO3"'), "law"),  # se2_steering does not fit SO(3)
+    ],
+)
+def test_bad_values_name_the_field(replace, field):
+    with pytest.raises(ScenarioError) as err:
+        decode_scenario(BASE.replace(*replace))
+    assert field in str(err.value), str(err.value)
+
+
+def test_law_that_needs_full_actuation_is_refused():
+    text = BASE.replace('law = "se2_steering"', 'law = "lic"') + "[actuation]\npreset = 'steering'\n"
+    with pytest.raises(ScenarioError, match="full actuation"):
+        decode_scenario(text)
+
+
+def test_initial_eta_outside_C_is_refused():
+    text = (BASE.replace('group = "SE2"', 'group = "SO3"').replace('law = "se2_steering"', 'law = "tc_biinvariant"')
+            + "[actuation]\npreset = 'e1+u2e2'\n[init]\naux = " + str([[0.5, 0.1, 0.0]] * 4) + "\n")
+    with pytest.raises(ScenarioError, match=r"init\.aux.*actuation set"):
+        decode_scenario(text)
+
+
+def test_unknown_builtin_lists_the_known_ones():
+    with pytest.raises(ScenarioError, match="se2-steering-switch"):
+        load_scenario("no-such-scenario")
+
+
+def test_initial_state_is_deterministic_and_explicit_values_win():
+    sc = load_scenario("se2-steering-switch")
+    g1, a1 = initial_state(sc)
+    g2, a2 = initial_state(sc)
+    assert np.array_equal(g1, g2) and np.array_equal(a1, a2)
+    g3, _ = initial_state(load_scenario("se2-steering-switch", seed=99))
+    assert not np.allclose(g1, g3)
+    import msgspec
+
+    explicit = msgspec.structs.replace(sc, init=msgspec.structs.replace(sc.init, poses=g1.tolist(), aux=a1.tolist()))
+    g4, a4 = initial_state(explicit)
+    np.testing.assert_array_equal(g4, g1)
+    np.testing.assert_array_equal(a4, a1)
+
+
+def test_cli_reference_writes_the_contract_for_every_builtin(tmp_path):
+    for name in builtin_scenarios():
+        sc = load_scenario(name, duration_s=0.5)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(sc.to_toml())
+        out = tmp_path / name
+        proc = subprocess.run([sys.executable, "-m", "coordinator.cli", "reference", str(path), "--out", str(out)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode in (0, 1), proc.stderr  # 1: not coordinated within half a second, as expected
+        tr = Trajectory.load(out / "trajectory.npz")
+        G = sc.lie_group()
+        T, N = sc.n_steps, sc.n_agents
+        law = sc.build_law()
+        assert tr.t.shape == (T,)
+        assert tr.g.shape == (T, N, G.matrix_dim, G.matrix_dim)
+        assert tr.xi.shape == (T, N, G.dim)
+        assert tr.aux.shape == (T, N, law.aux_dim)
+        assert tr.adjacency.shape == (T, N, N)
+        assert tr.group == sc.group and tr.law == sc.law
+        assert isinstance(decode_scenario(tr.scenario_toml), Scenario)
+        # g_{i+1} = g_i exp(dt ξ_i): the npz is self-consistent
+        np.testing.assert_allclose(tr.g[1:], tr.g[:-1] @ G.exp(sc.dt_s * tr.xi[:-1]), atol=1e-12)
+
+
+def test_cli_reports_scenario_errors_in_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE + "speed = 3\n")
+    proc = subprocess.run([sys.executable, "-m", "coordinator.cli", "reference", str(bad)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "speed" in proc.stderr
