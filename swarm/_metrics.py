@@ -1,0 +1,856 @@
+"""Coordination metrics of a recorded run (SPEC.md C), pure numpy.
+
+Shapes: poses ``g`` are ``(..., N, d, d)`` and algebra vectors ``(..., N, n)`` (left-invariant ξ^l unless
+the name says otherwise); the leading axes (usually one time axis T) are kept and every reduction is over
+the agent axis. The group is passed as a class from `swarm.lie` (``SO3``, ``SE2``, ``SE3``, ``Rn.of(n)``).
+
+Norms on SE(n) are weighted, ``‖(v, ω)‖²_W = ‖v‖²/L² + ‖ω‖²`` with ``L = length_scale_m`` (SPEC.md C,
+ambiguity (ii)); on SO(3) and R^n the norm is the plain Euclidean one.
+
+Pairwise maxima are O(N²) per sample. They are evaluated in chunks of the leading axis so that the largest
+temporary stays near ``chunk_mb`` megabytes, or only over the ordered pairs given in ``pairs`` (a ``(P, 2)``
+integer array of ``(k, j)``, e.g. the graph's edges).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm._lie import SE2, SE3, LieGroup
+
+__all__ = [
+    "CircleFit",
+    "ConnectivityReport",
+    "ConvergenceRow",
+    "HelixFit",
+    "abg_disagreement",
+    "abg_inertial",
+    "convergence_table",
+    "d_lic",
+    "d_ric",
+    "e_lic",
+    "e_ric",
+    "e_tc",
+    "eta_disagreement_left",
+    "eta_disagreement_right",
+    "format_table",
+    "lyapunov_vk",
+    "monotone_certificate",
+    "rate",
+    "reconstruct_xi",
+    "se2_circle_centres",
+    "se3_helix",
+    "se3_helix_from_velocity",
+    "t_eps",
+    "tightest_window",
+    "uniform_connectivity",
+    "weighted_norm",
+    "xi_right",
+]
+
+_DEFAULT_CHUNK_MB = 64.0
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])
+# Below this |ω| a circle centre / screw axis is at infinity: report NaN rather than a huge number.
+_OMEGA_MIN = 1e-12
+# Step counts derived from seconds: absorbs the round-off of e.g. 3.0 / 0.01 = 299.99999999999994.
+_GRID_TOL = 1e-9
+
+
+# ---------------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _is_se(G: type[LieGroup] | None) -> bool:
+    return G is not None and issubclass(G, (SE2, SE3))
+
+
+def _weights(G: type[LieGroup] | None, length_scale_m: float) -> np.ndarray | None:
+    """Per-component factors w with ‖x‖_W = ‖w ⊙ x‖, or None for the plain norm."""
+    if not _is_se(G) or length_scale_m == 1.0:
+        return None
+    if not length_scale_m > 0.0:
+        raise ValueError(f"length_scale_m must be > 0, got {length_scale_m}")
+    w = np.ones(G.dim)
+    w[: G.space_dim] = 1.0 / length_scale_m
+    return w
+
+
+def weighted_norm(G: type[LieGroup] | None, x: np.ndarray, *, length_scale_m: float = 1.0) -> np.ndarray:
+    """‖x‖_W over the last axis: ‖v‖²/L² + ‖ω‖² on SE(n), Euclidean on SO(3), R^n (or G = None)."""
+    x = np.asarray(x, dtype=float)
+    w = _weights(G, length_scale_m)
+    return np.linalg.norm(x if w is None else x * w, axis=-1)
+
+
+def _chunk_rows(row_elems: int, chunk_mb: float) -> int:
+    return max(1, int(chunk_mb * 1e6 / 8.0 / max(1, row_elems)))
+
+
+def _as_pairs(pairs, n_agents: int) -> np.ndarray | None:
+    if pairs is None:
+        return None
+    p = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    if p.size and (p.min() < 0 or p.max() >= n_agents):
+        raise ValueError(f"pairs: agent index out of range [0, {n_agents})")
+    return p
+
+
+def _all_ordered_pairs(n_agents: int) -> np.ndarray:
+    k, j = np.nonzero(~np.eye(n_agents, dtype=bool))
+    return np.stack([k, j], axis=-1)
+
+
+def _reduce_rows(x: np.ndarray, row_fn: Callable[[slice], np.ndarray], row_elems: int, chunk_mb: float) -> np.ndarray:
+    """Apply row_fn to chunks of the flattened leading axis of x and concatenate."""
+    m = x.shape[0]
+    step = _chunk_rows(row_elems, chunk_mb)
+    out = np.empty(m)
+    for s in range(0, m, step):
+        sl = slice(s, min(m, s + step))
+        out[sl] = row_fn(sl)
+    return out
+
+
+def _diam(
+    x: np.ndarray,
+    G: type[LieGroup] | None,
+    *,
+    length_scale_m: float,
+    rms: bool,
+    pairs,
+    chunk_mb: float,
+) -> np.ndarray:
+    """max_{k,j} ‖x_k − x_j‖_W over the agent axis −2 (or RMS around the agent mean)."""
+    x = np.asarray(x, dtype=float)
+    lead, (n_agents, n) = x.shape[:-2], x.shape[-2:]
+    w = _weights(G, length_scale_m)
+    xs = x if w is None else x * w
+    if rms:
+        dev = xs - xs.mean(axis=-2, keepdims=True)
+        return np.sqrt(np.mean(np.sum(dev * dev, axis=-1), axis=-1))
+    if n_agents < 2:
+        return np.zeros(lead)
+    flat = xs.reshape(-1, n_agents, n)
+    p = _as_pairs(pairs, n_agents)
+    if p is None:
+
+        def row_fn(sl):
+            # One component at a time keeps the temporaries at (rows, N, N) instead of (rows, N, N, n).
+            x = flat[sl]
+            acc = np.zeros((x.shape[0], n_agents, n_agents))
+            for c in range(n):
+                d = x[:, :, None, c] - x[:, None, :, c]
+                d *= d
+                acc += d
+            return np.sqrt(np.max(acc, axis=(-2, -1)))
+
+        row_elems = 2 * n_agents * n_agents
+    else:
+        if len(p) == 0:
+            return np.zeros(lead)
+
+        def row_fn(sl):
+            d = flat[sl][:, p[:, 0]] - flat[sl][:, p[:, 1]]
+            return np.sqrt(np.max(np.sum(d * d, axis=-1), axis=-1))
+
+        row_elems = len(p) * n
+    return _reduce_rows(flat, row_fn, row_elems, chunk_mb).reshape(lead)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Velocities
+
+
+def xi_right(G: type[LieGroup], g: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """ξ^r = Ad_g ξ^l."""
+    return G.Ad_apply(np.asarray(g, dtype=float), np.asarray(xi, dtype=float))
+
+
+def reconstruct_xi(G: type[LieGroup], g: np.ndarray, dt_s) -> np.ndarray:
+    """ξ^l(t_i) ≈ log(g(t_i)⁻¹ g(t_{i+1})) / Δt_i along axis 0: shape (T−1, N, n).
+
+    Exact for a velocity held constant over each step. ``dt_s`` is a scalar or a (T−1,) array of steps.
+    """
+    g = np.asarray(g, dtype=float)
+    if g.shape[0] < 2:
+        raise ValueError("reconstruct_xi: need at least two samples")
+    dt = np.asarray(dt_s, dtype=float)
+    if dt.ndim:
+        dt = dt.reshape((-1,) + (1,) * (g.ndim - 2))
+    return G.log(G.inverse(g[:-1]) @ g[1:]) / dt
+
+
+# ---------------------------------------------------------------------------------------------------
+# Core errors (SPEC.md C.1–C.4)
+
+
+def e_ric(
+    G: type[LieGroup] | None,
+    xi: np.ndarray,
+    *,
+    length_scale_m: float = 1.0,
+    rms: bool = False,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """E_RIC = diam{ξ^l_k} = max_{k,j} ‖ξ^l_k − ξ^l_j‖_W; ``rms=True``: RMS of ξ^l_k around their mean."""
+    return _diam(xi, G, length_scale_m=length_scale_m, rms=rms, pairs=pairs, chunk_mb=chunk_mb)
+
+
+def e_lic(
+    G: type[LieGroup],
+    g: np.ndarray,
+    xi: np.ndarray,
+    *,
+    length_scale_m: float = 1.0,
+    rms: bool = False,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """E_LIC = max_{k,j} ‖Ad_{g_k}⁻¹(ξ^r_k − ξ^r_j)‖_W = max ‖ξ^l_k − Ad_{λ_jk} ξ^l_j‖_W.
+
+    ``rms=True``: sqrt(mean_k ‖Ad_{g_k}⁻¹(ξ^r_k − mean ξ^r)‖²_W), which is frame independent as well.
+    """
+    g = np.asarray(g, dtype=float)
+    xi = np.asarray(xi, dtype=float)
+    lead, (n_agents, n) = xi.shape[:-2], xi.shape[-2:]
+    if g.shape[:-2] != xi.shape[:-1]:
+        raise ValueError(f"e_lic: poses {g.shape} and velocities {xi.shape} disagree")
+    xr = xi_right(G, g, xi)
+    w = _weights(G, length_scale_m)
+    if rms:
+        dev = G.Ad_inv_apply(g, xr - xr.mean(axis=-2, keepdims=True))
+        if w is not None:
+            dev = dev * w
+        return np.sqrt(np.mean(np.sum(dev * dev, axis=-1), axis=-1))
+    if n_agents < 2:
+        return np.zeros(lead)
+    gflat = g.reshape(-1, n_agents, *g.shape[-2:])
+    xr = xr.reshape(-1, n_agents, n)
+
+    def ad_inv(sl, agents=slice(None)):
+        # Built per chunk: the full (T, N, n, n) stack alone would be 170 MB for SE(3), T = 6000, N = 100.
+        A = G.Ad(G.inverse(gflat[sl][:, agents]))
+        return A if w is None else A * w[:, None]
+
+    p = _as_pairs(pairs, n_agents)
+    if p is None:
+        diag = np.arange(n_agents)
+
+        def row_fn(sl):
+            # P[m, k, :, j] = Ad_{g_k}⁻¹ ξ^r_j; the difference with its diagonal is the (k, j) residual, and
+            # it is exactly zero when ξ^r_k and ξ^r_j are bitwise equal.
+            P = ad_inv(sl) @ np.swapaxes(xr[sl], -1, -2)[:, None]
+            own = P[:, diag, :, diag].transpose(1, 0, 2)[..., None]
+            np.subtract(own, P, out=P)
+            np.square(P, out=P)
+            return np.sqrt(np.max(np.sum(P, axis=-2), axis=(-2, -1)))
+
+        row_elems = 2 * n_agents * n_agents * n
+    else:
+        if len(p) == 0:
+            return np.zeros(lead)
+
+        def row_fn(sl):
+            dx = xr[sl][:, p[:, 0]] - xr[sl][:, p[:, 1]]
+            d = np.einsum("mpab,mpb->mpa", ad_inv(sl, p[:, 0]), dx)
+            return np.sqrt(np.max(np.sum(d * d, axis=-1), axis=-1))
+
+        row_elems = len(p) * (n * n + 2 * n)
+    return _reduce_rows(xr, row_fn, row_elems, chunk_mb).reshape(lead)
+
+
+def e_tc(
+    G: type[LieGroup],
+    g: np.ndarray,
+    xi: np.ndarray,
+    *,
+    length_scale_m: float = 1.0,
+    rms: bool = False,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """E_TC = max(E_RIC, E_LIC)."""
+    opts = {"length_scale_m": length_scale_m, "rms": rms, "pairs": pairs, "chunk_mb": chunk_mb}
+    return np.maximum(e_ric(G, xi, **opts), e_lic(G, g, xi, **opts))
+
+
+def _d_window(
+    G: type[LieGroup],
+    g: np.ndarray,
+    *,
+    window_steps: int,
+    endpoint_only: bool,
+    stride_steps: int,
+    length_scale_m: float,
+    pairs,
+    chunk_mb: float,
+    left: bool,
+) -> np.ndarray:
+    g = np.asarray(g, dtype=float)
+    if g.ndim != 4:
+        raise ValueError(f"expected poses (T, N, d, d), got shape {g.shape}")
+    W = int(window_steps)
+    stride = int(stride_steps)
+    if W < 1 or stride < 1:
+        raise ValueError("window_steps and stride_steps must be ≥ 1")
+    T, n_agents, d = g.shape[0], g.shape[1], g.shape[-1]
+    starts = np.arange(0, max(0, T - W), stride)
+    out = np.zeros(len(starts))
+    p = _as_pairs(pairs, n_agents)
+    if p is None:
+        p = _all_ordered_pairs(n_agents)
+    p = p[p[:, 0] != p[:, 1]]
+    if len(starts) == 0 or len(p) == 0:
+        return out
+    w = _weights(G, length_scale_m)
+    ginv = G.inverse(g)
+    offsets = [W] if endpoint_only else range(1, W + 1)
+    step = max(1, int(chunk_mb * 1e6 / 8.0 / (3 * T * d * d)))
+    for s in range(0, len(p), step):
+        k, j = p[s : s + step, 0], p[s : s + step, 1]
+        # λ_jk = g_k⁻¹ g_j (left-invariant, for D_LIC) or ρ_jk = g_j g_k⁻¹ (right-invariant, for D_RIC).
+        rel = ginv[:, k] @ g[:, j] if left else g[:, j] @ ginv[:, k]
+        base_inv = G.inverse(rel[starts])
+        for o in offsets:
+            x = G.log(base_inv @ rel[starts + o])
+            if w is not None:
+                x = x * w
+            np.maximum(out, np.sqrt(np.max(np.sum(x * x, axis=-1), axis=-1)), out=out)
+    return out
+
+
+def d_lic(
+    G: type[LieGroup],
+    g: np.ndarray,
+    *,
+    window_steps: int,
+    endpoint_only: bool = False,
+    stride_steps: int = 1,
+    length_scale_m: float = 1.0,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """D_LIC(t; W) = max_{k≠j} max_{s∈[t,t+W]} ‖log(λ_jk(t)⁻¹ λ_jk(s))‖_W, λ_jk = g_k⁻¹ g_j.
+
+    ``g`` is (T, N, d, d). Entry i is the window starting at sample i·stride_steps (there are ⌈(T−W)/stride⌉).
+    ``endpoint_only=True`` evaluates s = t+W only, adequate once the motion is periodic or steady.
+    """
+    return _d_window(
+        G,
+        g,
+        window_steps=window_steps,
+        endpoint_only=endpoint_only,
+        stride_steps=stride_steps,
+        length_scale_m=length_scale_m,
+        pairs=pairs,
+        chunk_mb=chunk_mb,
+        left=True,
+    )
+
+
+def d_ric(
+    G: type[LieGroup],
+    g: np.ndarray,
+    *,
+    window_steps: int,
+    endpoint_only: bool = False,
+    stride_steps: int = 1,
+    length_scale_m: float = 1.0,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """D_RIC: as `d_lic` with the right-invariant relative pose ρ_jk = g_j g_k⁻¹."""
+    return _d_window(
+        G,
+        g,
+        window_steps=window_steps,
+        endpoint_only=endpoint_only,
+        stride_steps=stride_steps,
+        length_scale_m=length_scale_m,
+        pairs=pairs,
+        chunk_mb=chunk_mb,
+        left=False,
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# Auxiliary variables (SPEC.md C.5, C.6)
+
+
+def eta_disagreement_right(
+    G: type[LieGroup],
+    g: np.ndarray,
+    eta_l: np.ndarray,
+    *,
+    invariant: bool = False,
+    length_scale_m: float = 1.0,
+    rms: bool = False,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """E_η^r = max_{k,j} ‖Ad_{g_k}η_k − Ad_{g_j}η_j‖_W (Thm 1, §5).
+
+    ``invariant=True``: the left-invariant version max ‖η_k − Ad_{λ_jk}η_j‖_W, which does not depend on the
+    inertial frame (it is `e_lic` applied to η).
+    """
+    opts = {"length_scale_m": length_scale_m, "rms": rms, "pairs": pairs, "chunk_mb": chunk_mb}
+    if invariant:
+        return e_lic(G, g, eta_l, **opts)
+    return _diam(xi_right(G, g, eta_l), G, **opts)
+
+
+def eta_disagreement_left(
+    eta_l: np.ndarray,
+    *,
+    G: type[LieGroup] | None = None,
+    length_scale_m: float = 1.0,
+    rms: bool = False,
+    pairs=None,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> np.ndarray:
+    """E_η^l = diam{η^l_k} (Thm 2); weighted on SE(n) when G is given."""
+    return _diam(eta_l, G, length_scale_m=length_scale_m, rms=rms, pairs=pairs, chunk_mb=chunk_mb)
+
+
+def abg_inertial(G: type[LieGroup], g: np.ndarray, aux: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inertial (α^r, β^r, γ^r) of the αβγ laws from body-frame aux columns.
+
+    SE(3): aux = (α(3), β(3), γ(3)); α^r = Qα, β^r = r + Qβ, γ^r = Qγ.
+    SE(2): aux = (α(1), β(2), γ(2)); α^r = α (shape (..., 1)), β^r = r + Rβ, γ^r = Rγ.
+    """
+    g = np.asarray(g, dtype=float)
+    aux = np.asarray(aux, dtype=float)
+    if issubclass(G, SE3):
+        widths = (3, 3, 3)
+    elif issubclass(G, SE2):
+        widths = (1, 2, 2)
+    else:
+        raise ValueError(f"αβγ variables are defined on SE2 and SE3, not {G.name}")
+    if aux.shape[-1] != sum(widths):
+        raise ValueError(f"{G.name} αβγ aux needs {sum(widths)} columns, got {aux.shape[-1]}")
+    a, b, c = np.split(aux, np.cumsum(widths)[:-1], axis=-1)
+    R, r = G.rotation(g), G.translation(g)
+
+    def rot(x):
+        return np.einsum("...ij,...j->...i", R, x)
+
+    alpha_r = a.copy() if issubclass(G, SE2) else rot(a)
+    return alpha_r, r + rot(b), rot(c)
+
+
+def abg_disagreement(
+    G: type[LieGroup], g: np.ndarray, aux: np.ndarray, *, chunk_mb: float = _DEFAULT_CHUNK_MB
+) -> dict[str, np.ndarray]:
+    """{"alpha", "beta", "gamma"}: diam{α^r_k}, diam{β^r_k} (metres), diam{γ^r_k}, Euclidean."""
+    names = ("alpha", "beta", "gamma")
+    opts = {"length_scale_m": 1.0, "rms": False, "pairs": None, "chunk_mb": chunk_mb}
+    return {name: _diam(x, None, **opts) for name, x in zip(names, abg_inertial(G, g, aux), strict=True)}
+
+
+def monotone_certificate(values_r: np.ndarray) -> float:
+    """Largest violation of Moreau's certificate (SPEC.md C.5) along axis 0, ≥ 0.
+
+    ``values_r`` is (T, N) or (T, N, n) in the inertial frame: per coordinate, max_k must not increase and
+    min_k must not decrease from one sample to the next.
+    """
+    x = np.asarray(values_r, dtype=float)
+    if x.ndim == 2:
+        x = x[..., None]
+    if x.shape[0] < 2:
+        return 0.0
+    hi, lo = x.max(axis=1), x.min(axis=1)
+    viol = max(float(np.max(np.diff(hi, axis=0))), float(np.max(-np.diff(lo, axis=0))))
+    return max(0.0, viol)
+
+
+def lyapunov_vk(eta: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """V_k = ½‖η − Π_C η‖² with Π_C(η) = a + BBᵀ(η − a) (BᵀB = I)."""
+    eta = np.asarray(eta, dtype=float)
+    a = np.asarray(a, dtype=float)
+    B = np.asarray(B, dtype=float).reshape(a.shape[-1], -1)
+    e = eta - a
+    r = e - (e @ B) @ B.T
+    return 0.5 * np.sum(r * r, axis=-1)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Limit geometry (SPEC.md C.7, A.2 (7)–(8))
+
+
+@dataclass(frozen=True)
+class CircleFit:
+    """Per-agent circle of an SE(2) motion; NaN where |ω| is (numerically) zero."""
+
+    centres_m: np.ndarray  # (..., N, 2): s_k = J v^r_k / ω_k
+    radius_m: np.ndarray  # (..., N): ‖r_k − s_k‖ = ‖v^l_k‖/|ω_k| (1/|ω| at unit speed)
+    omega_rad_s: np.ndarray  # (..., N): turning rate ω_k
+    e_centre_m: np.ndarray  # (...,): diam{s_k}
+    omega_spread_rad_s: np.ndarray  # (...,): max_k ω_k − min_k ω_k
+
+
+def se2_circle_centres(
+    G: type[LieGroup], g: np.ndarray, xi: np.ndarray, *, chunk_mb: float = _DEFAULT_CHUNK_MB
+) -> CircleFit:
+    """Circle centres s_k = +J v^r_k/ω_k (erratum E2) from poses and left velocities on SE(2)."""
+    if not issubclass(G, SE2):
+        raise ValueError(f"se2_circle_centres needs SE2, got {G.name}")
+    g = np.asarray(g, dtype=float)
+    xr = xi_right(G, g, xi)
+    w = xr[..., 2]
+    ok = np.abs(w) > _OMEGA_MIN
+    inv_w = np.where(ok, 1.0 / np.where(ok, w, 1.0), np.nan)
+    s = np.einsum("ij,...j->...i", _J, xr[..., :2]) * inv_w[..., None]
+    radius = np.linalg.norm(G.translation(g) - s, axis=-1)
+    e_centre = _diam(s, None, length_scale_m=1.0, rms=False, pairs=None, chunk_mb=chunk_mb)
+    return CircleFit(
+        centres_m=s,
+        radius_m=radius,
+        omega_rad_s=w,
+        e_centre_m=e_centre,
+        omega_spread_rad_s=w.max(axis=-1) - w.min(axis=-1),
+    )
+
+
+@dataclass(frozen=True)
+class HelixFit:
+    """Screw motion: rotation at rate_rad_s about the axis (axis_point_m, direction) plus axial drift."""
+
+    axis_point_m: np.ndarray  # (..., 3)
+    direction: np.ndarray  # (..., 3), unit
+    rate_rad_s: np.ndarray  # (...,): |ω|
+    radius_m: np.ndarray  # (...,): distance of the agent from the axis
+    axial_speed_m_s: np.ndarray  # (...,): velocity along the axis, ω̂·v (SPEC's pitch p)
+    pitch_m_per_rev: np.ndarray  # (...,): axial advance per revolution, 2π ω̂·v/|ω|
+
+
+def _nan_where_small(x: np.ndarray, norm: np.ndarray) -> np.ndarray:
+    ok = norm > _OMEGA_MIN
+    return np.where(ok[..., None] if x.ndim > norm.ndim else ok, x, np.nan)
+
+
+def se3_helix(alpha_r: np.ndarray, beta_r: np.ndarray, gamma_r: np.ndarray) -> HelixFit:
+    """Limit helix of SE(3) steering from inertial αβγ (A.2 (7)): Q e1 = γ + α × (r − β), unit speed.
+
+    c = β + α×γ/|α|², direction α̂, ρ = √(1 − (γ·α̂)²)/|α|, pitch 2π(γ·α̂)/|α|.
+    """
+    a = np.asarray(alpha_r, dtype=float)
+    b = np.asarray(beta_r, dtype=float)
+    c = np.asarray(gamma_r, dtype=float)
+    na = np.linalg.norm(a, axis=-1)
+    safe = np.where(na > _OMEGA_MIN, na, 1.0)
+    ahat = a / safe[..., None]
+    drift = np.sum(c * ahat, axis=-1)
+    point = b + np.cross(a, c) / (safe * safe)[..., None]
+    radius = np.sqrt(np.maximum(0.0, 1.0 - drift * drift)) / safe
+    return HelixFit(
+        axis_point_m=_nan_where_small(point, na),
+        direction=_nan_where_small(ahat, na),
+        rate_rad_s=na,
+        radius_m=_nan_where_small(radius, na),
+        axial_speed_m_s=_nan_where_small(drift, na),
+        pitch_m_per_rev=_nan_where_small(2.0 * np.pi * drift / safe, na),
+    )
+
+
+def se3_helix_from_velocity(G: type[LieGroup], g: np.ndarray, xi: np.ndarray) -> HelixFit:
+    """Screw of each agent's motion from its left velocity ξ^l (any speed).
+
+    From ξ^r = (v, ω) = Ad_g ξ^l: rate |ω|, axial speed ω̂·v (Ad-invariant), axis point ω×v/|ω|² (the foot
+    of the perpendicular from the world origin), radius ‖v^l − (v^l·ω̂^l)ω̂^l‖/|ω^l| (E5, the body-frame
+    velocity, so it is the agent's own distance from the axis).
+    """
+    if not issubclass(G, SE3):
+        raise ValueError(f"se3_helix_from_velocity needs SE3, got {G.name}")
+    xi = np.asarray(xi, dtype=float)
+    xr = xi_right(G, g, xi)
+    v, w = xr[..., :3], xr[..., 3:]
+    nw = np.linalg.norm(w, axis=-1)
+    safe = np.where(nw > _OMEGA_MIN, nw, 1.0)
+    what = w / safe[..., None]
+    axial = np.sum(v * what, axis=-1)
+    vl, wl = xi[..., :3], xi[..., 3:]
+    wlhat = wl / safe[..., None]
+    vperp = vl - np.sum(vl * wlhat, axis=-1)[..., None] * wlhat
+    return HelixFit(
+        axis_point_m=_nan_where_small(np.cross(w, v) / (safe * safe)[..., None], nw),
+        direction=_nan_where_small(what, nw),
+        rate_rad_s=nw,
+        radius_m=_nan_where_small(np.linalg.norm(vperp, axis=-1) / safe, nw),
+        axial_speed_m_s=_nan_where_small(axial, nw),
+        pitch_m_per_rev=_nan_where_small(2.0 * np.pi * axial / safe, nw),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# Convergence figures (SPEC.md C.8)
+
+
+def t_eps(t, e, eps: float, *, interpolate: bool = True) -> float | None:
+    """t_ε: the time after which e stays < eps; None if the last sample is not below eps.
+
+    With ``interpolate`` the entry is located log-linearly between the last sample ≥ eps and the next one.
+    NaN counts as not below eps.
+    """
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    below = e < eps
+    if len(e) == 0 or not below[-1]:
+        return None
+    above = np.nonzero(~below)[0]
+    if len(above) == 0:
+        return float(t[0])
+    i = int(above[-1])  # e[i] ≥ eps > e[i+1]
+    if not interpolate or not (e[i] > 0.0 and e[i + 1] > 0.0) or not np.isfinite(e[i]):
+        return float(t[i + 1])
+    la, lb = math.log(e[i]), math.log(e[i + 1])
+    frac = (la - math.log(eps)) / (la - lb)
+    return float(t[i] + frac * (t[i + 1] - t[i]))
+
+
+def rate(t, e, *, hi: float = 1e-2, lo: float = 1e-5) -> float | None:
+    """Exponential rate λ = −Δ ln E / Δt between the first samples below hi and below lo (None if unreached)."""
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    ih = np.nonzero(e < hi)[0]
+    if len(ih) == 0:
+        return None
+    i = int(ih[0])
+    il = np.nonzero(e[i:] < lo)[0]
+    if len(il) == 0:
+        return None
+    j = i + int(il[0])
+    if j == i or not (e[i] > 0.0 and e[j] > 0.0):
+        return None
+    return float(-(math.log(e[j]) - math.log(e[i])) / (t[j] - t[i]))
+
+
+@dataclass(frozen=True)
+class ConvergenceRow:
+    name: str
+    initial: float
+    final: float
+    t_eps_s: dict[float, float | None]
+    rate_per_s: float | None
+
+
+def convergence_table(
+    series: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    eps: Sequence[float] = (1e-2, 1e-3),
+    rate_hi: float = 1e-2,
+    rate_lo: float = 1e-5,
+) -> list[ConvergenceRow]:
+    """One row per named error series {name: (t, e)}: E(0), E(end), t_ε for each eps, rate."""
+    rows = []
+    for name, (t, e) in series.items():
+        e = np.asarray(e, dtype=float)
+        rows.append(
+            ConvergenceRow(
+                name=name,
+                initial=float(e[0]) if len(e) else math.nan,
+                final=float(e[-1]) if len(e) else math.nan,
+                t_eps_s={float(x): t_eps(t, e, x) for x in eps},
+                rate_per_s=rate(t, e, hi=rate_hi, lo=rate_lo),
+            )
+        )
+    return rows
+
+
+def format_table(rows: Iterable[ConvergenceRow]) -> str:
+    """Fixed-width text rendering of `convergence_table` rows ("—" where a figure was not reached)."""
+    rows = list(rows)
+    eps_keys = sorted({k for r in rows for k in r.t_eps_s}, reverse=True)
+
+    def num(x, fmt):
+        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+    header = ["metric", "E(0)", "E(end)", *[f"t({k:.0e}) s" for k in eps_keys], "rate 1/s"]
+    body = [
+        [
+            r.name,
+            num(r.initial, ".3e"),
+            num(r.final, ".3e"),
+            *[num(r.t_eps_s.get(k), ".2f") for k in eps_keys],
+            num(r.rate_per_s, ".4f"),
+        ]
+        for r in rows
+    ]
+    widths = [max(len(line[c]) for line in [header, *body]) for c in range(len(header))]
+
+    def fmt_line(cells):
+        first = cells[0].ljust(widths[0])
+        return "  ".join([first, *(c.rjust(wd) for c, wd in zip(cells[1:], widths[1:], strict=True))])
+
+    lines = [fmt_line(header), "  ".join("-" * wd for wd in widths), *(fmt_line(b) for b in body)]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Uniform connectivity of a recorded link pattern (SPEC.md C.9)
+
+
+@dataclass(frozen=True)
+class ConnectivityReport:
+    connected: bool  # ∩_t R_t ≠ ∅: one common root for every window (the paper's definition)
+    common_roots: list[int]  # sorted ∩_t R_t
+    weak_ok: bool  # every window has some root (root allowed to change)
+    n_windows: int
+    window_s: float
+    delta_s: float
+    contiguous: bool
+    first_failing_start_s: float | None  # start of the window at which ∩ R_t first becomes empty
+    first_rootless_start_s: float | None  # start of the first window with R_t = ∅
+    reason: str = ""
+
+
+def _steps_floor(x_s: float, dt_s: float) -> int:
+    return math.floor(x_s / dt_s + _GRID_TOL)
+
+
+def _steps_ceil(x_s: float, dt_s: float) -> int:
+    return math.ceil(x_s / dt_s - _GRID_TOL)
+
+
+def _roots(edges: np.ndarray) -> np.ndarray:
+    """Roots per window: edges (M, N, N) bool with edges[m, k, j] ⇔ j ⇝ k; returns (M, N) bool."""
+    m, n = edges.shape[0], edges.shape[-1]
+    if m == 0:
+        return np.zeros((0, n), dtype=bool)
+    # Overlapping windows of a switching record mostly share their edge set: close each distinct run once.
+    new = np.ones(m, dtype=bool)
+    new[1:] = np.any(edges[1:] != edges[:-1], axis=(-2, -1))
+    first = np.nonzero(new)[0]
+    reach = (edges[first] | np.eye(n, dtype=bool)).astype(np.float32)
+    # Squaring I + A doubles the path length covered; ⌈log2 N⌉ squarings reach every path, often fewer do.
+    for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
+        nxt = (reach @ reach > 0.0).astype(np.float32)
+        if np.array_equal(nxt, reach):
+            break
+        reach = nxt
+    roots = np.all(reach > 0.0, axis=-2)  # column r: every k reachable from r
+    return roots[np.cumsum(new) - 1]
+
+
+def _window_edges(on: np.ndarray, W: int, delta_steps: int, contiguous: bool) -> np.ndarray:
+    """edges[i, k, j] for windows of W samples starting at i = 0..T−W."""
+    T = on.shape[0]
+    csum = np.zeros((T + 1, *on.shape[1:]), dtype=np.int32)
+    np.cumsum(on, axis=0, out=csum[1:])
+    if not contiguous:
+        return (csum[W:] - csum[: T - W + 1]) >= delta_steps
+    if delta_steps > W:
+        return np.zeros((T - W + 1, *on.shape[1:]), dtype=bool)
+    # run[s]: the link is on at all of s..s+δ−1; a window holds a run of δ iff some such s lies in [i, i+W−δ].
+    run = (csum[delta_steps:] - csum[: T - delta_steps + 1]) == delta_steps
+    rsum = np.zeros((run.shape[0] + 1, *on.shape[1:]), dtype=np.int32)
+    np.cumsum(run, axis=0, out=rsum[1:])
+    span = W - delta_steps + 1
+    return (rsum[span:] - rsum[: run.shape[0] - span + 1]) > 0
+
+
+def uniform_connectivity(
+    adjacency: np.ndarray,
+    *,
+    dt_s: float,
+    window_s: float,
+    delta_s: float,
+    contiguous: bool = False,
+    chunk_mb: float = _DEFAULT_CHUNK_MB,
+) -> ConnectivityReport:
+    """Uniform connectivity of a link record (SPEC.md C.9).
+
+    ``adjacency`` is (T, N, N) with a[t, k, j] > 0 iff j ⇝ k, held over [t_i, t_i + dt). Every window of
+    ``window_s`` starting on the sample grid is checked; j ⇝ k is an edge of the window when the link is on for
+    at least ``delta_s`` in total (Moreau's integral; ``contiguous=True``: in one unbroken stretch).
+    """
+    a = np.asarray(adjacency) > 0
+    if a.ndim != 3 or a.shape[1] != a.shape[2]:
+        raise ValueError(f"adjacency must be (T, N, N), got shape {a.shape}")
+    T, n = a.shape[0], a.shape[1]
+    a = a & ~np.eye(n, dtype=bool)  # self-loops carry no information between agents
+    W = _steps_floor(window_s, dt_s)
+    delta_steps = max(1, _steps_ceil(delta_s, dt_s))
+    base = {"window_s": float(window_s), "delta_s": float(delta_s), "contiguous": contiguous}
+    if W < 1 or T < W:
+        return ConnectivityReport(
+            connected=False,
+            common_roots=[],
+            weak_ok=False,
+            n_windows=0,
+            first_failing_start_s=None,
+            first_rootless_start_s=None,
+            reason=f"not enough data: record of {T * dt_s:g} s is shorter than the window of {window_s:g} s",
+            **base,
+        )
+    n_windows = T - W + 1
+    common = np.ones(n, dtype=bool)
+    first_fail = first_rootless = None
+    # Chunk over window starts (with the W samples each chunk needs) to bound the prefix-sum arrays.
+    budget = max(1, int(chunk_mb * 1e6 / (8.0 * n * n)))
+    step = max(budget - W, budget // 2, 1)
+    for s in range(0, n_windows, step):
+        e = min(n_windows, s + step)
+        roots = _roots(_window_edges(a[s : e + W - 1], W, delta_steps, contiguous))
+        if first_rootless is None:
+            bad = np.nonzero(~roots.any(axis=-1))[0]
+            if len(bad):
+                first_rootless = float((s + bad[0]) * dt_s)
+        if first_fail is None:
+            running = common & np.logical_and.accumulate(roots, axis=0)
+            empty = np.nonzero(~running.any(axis=-1))[0]
+            if len(empty):
+                first_fail = float((s + empty[0]) * dt_s)
+            common = running[-1]
+    connected = bool(common.any())
+    reason = (
+        ""
+        if connected
+        else ("some window has no root" if first_rootless is not None else "roots exist but no common root")
+    )
+    return ConnectivityReport(
+        connected=connected,
+        common_roots=[int(r) for r in np.nonzero(common)[0]],
+        weak_ok=first_rootless is None,
+        n_windows=n_windows,
+        first_failing_start_s=first_fail,
+        first_rootless_start_s=first_rootless,
+        reason=reason,
+        **base,
+    )
+
+
+def tightest_window(
+    adjacency: np.ndarray,
+    *,
+    dt_s: float,
+    delta_s: float,
+    candidates_s: Sequence[float] | None = None,
+    contiguous: bool = False,
+) -> float | None:
+    """Smallest window T that passes `uniform_connectivity`, or None.
+
+    Without candidates the search runs over the dt grid up to the record length, by bisection: a longer window
+    contains a shorter one at the same start and has fewer starts, so passing is monotone in T.
+    """
+    a = np.asarray(adjacency)
+
+    def ok(window_s: float) -> bool:
+        return uniform_connectivity(a, dt_s=dt_s, window_s=window_s, delta_s=delta_s, contiguous=contiguous).connected
+
+    if candidates_s is not None:
+        return next((float(c) for c in sorted(candidates_s) if ok(c)), None)
+    lo, hi = max(1, _steps_ceil(delta_s, dt_s)), a.shape[0]
+    if lo > hi or not ok(hi * dt_s):
+        return None
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if ok(mid * dt_s):
+            hi = mid
+        else:
+            lo = mid + 1
+    return float(lo * dt_s)
