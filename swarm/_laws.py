@@ -18,8 +18,8 @@ where T(g) is how the quantity transforms (Ad_g for algebra elements, the rotati
 motion for points). The inertial quantity then follows *exactly* the explicit Euler step of consensus, for any
 applied ξ_k: the transport terms −[ξ_k, η_k], −u_k × α_k and −e1 of the paper are integrated exactly, and
 Moreau's convexity certificate holds step by step whenever dt k_c d_k ≤ 1. Laws whose auxiliary lives in
-the body frame without transport ((L0), (4B:cons)) take the plain Euler step; (L1) needs no transport since
-Ad_{exp(dt ξ)} ξ = ξ.
+the body frame without transport ((L0), (4B:cons)) take the plain Euler step; (L1) is consensus on ξ^r, so
+ξ⁺ is transported like η.
 """
 
 from __future__ import annotations
@@ -281,6 +281,11 @@ class LICConsensus(RICConsensus):
 
     def consensus(self, aux, nb):
         return self._cons_algebra(aux, nb)
+
+    def transport(self, aux, h):
+        # In continuous time the transport term −[ξ, ξ] vanishes; in discrete time the updated ξ⁺ differs from
+        # the applied ξ, and transporting it keeps ξ^r on the exact Euler consensus step.
+        return self._transport_algebra(aux, h)
 
 
 class TCGeneral(Law):

@@ -363,7 +363,8 @@ class SE2(LieGroup):
     @classmethod
     def log(cls, g):
         g = np.asarray(g, dtype=float)
-        theta = np.arctan2(g[..., 1, 0], g[..., 0, 0])  # in (−π, π]
+        theta = np.arctan2(g[..., 1, 0], g[..., 0, 0])  # in [−π, π]: atan2(−0, −1) = −π
+        theta = np.where(theta == -np.pi, np.pi, theta)  # wrap to (−π, π] (SPEC A.1)
         a, b = _se2_V_coeffs(theta)
         r = g[..., :2, 2]
         det = a * a + b * b
@@ -457,7 +458,8 @@ class SE3(LieGroup):
         dcoef = np.where(
             small,
             1.0 / 12.0 + theta * theta / 720.0,
-            (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
+            # 1 − cos t = 2 sin²(t/2): the direct difference loses ~eps/t² and gave 1e-10 errors near 1e-3.
+            (1.0 - t * np.sin(t) / (4.0 * np.sin(0.5 * t) ** 2)) / (t * t),
         )
         k = _skew(w)
         Vinv = np.eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)

@@ -63,19 +63,26 @@ def error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
     return out
 
 
+def _nanmean(x) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(np.mean(x[np.isfinite(x)])) if np.isfinite(x).any() else math.nan
+
+
 def limit_geometry(sc: Scenario, traj: Trajectory) -> dict[str, float]:
     """The common motion at the end of the run, where it has a closed form (SPEC.md C.7)."""
     G = sc.lie_group()
     g, xi = traj.g[-1], traj.xi[-1]
     if G.name == "SE2":
         fit = M.se2_circle_centres(G, g, xi)
-        c = np.nanmean(fit.centres_m, axis=0)
-        return {"centre_x_m": c[0], "centre_y_m": c[1], "radius_m": float(np.nanmean(fit.radius_m)),
+        c = fit.centres_m
+        return {"centre_x_m": _nanmean(c[:, 0]), "centre_y_m": _nanmean(c[:, 1]), "radius_m": _nanmean(fit.radius_m),
                 "turning_rate_rad_s": float(np.mean(fit.omega_rad_s)), "E_centre_m": float(fit.e_centre_m)}
     if G.name == "SE3":
         fit = M.se3_helix_from_velocity(G, g, xi)
-        return {"rate_rad_s": float(np.mean(fit.rate_rad_s)), "radius_m": float(np.nanmean(fit.radius_m)),
-                "pitch_m_per_rev": float(np.nanmean(fit.pitch_m_per_rev))}
+        out = {"rate_rad_s": float(np.mean(fit.rate_rad_s))}
+        if np.isfinite(fit.radius_m).any():  # a screw motion; straight lines have no axis
+            out |= {"radius_m": _nanmean(fit.radius_m), "pitch_m_per_rev": _nanmean(fit.pitch_m_per_rev)}
+        return out
     if G.name == "SO3":
         w = M.xi_right(G, g, xi)
         return {"rate_rad_s": float(np.mean(np.linalg.norm(w, axis=-1)))}
@@ -93,7 +100,7 @@ def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
     geometry = limit_geometry(sc, traj)
     verdict = (f"COORDINATED: {target} < {eps:g} from t = {t_c:.2f} s" if coordinated
                else f"NOT COORDINATED: {target} = {series[target][-1]:.3g} ≥ {eps:g} at the end of the run")
-    geo = "  ".join(f"{k} = {v:.4g}" for k, v in geometry.items())
+    geo = "  ".join(f"{k} = {v:.4g}" for k, v in geometry.items() if math.isfinite(v))
     text = "\n".join([f"{sc.name}: {law.describe()}, N = {sc.n_agents}, graph {sc.graph.kind}",
                       M.format_table(rows), *( [f"limit motion: {geo}"] if geo else []), verdict])
     return ConvergenceReport(coordinated, target, eps, t_c, rows, geometry, text)
