@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import _metrics as M  # noqa: N812 -- reads like the maths
+from swarm import _metrics as M
 from swarm._scenario import Scenario
 from swarm._trajectory import Trajectory
 
