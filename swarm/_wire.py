@@ -1,0 +1,251 @@
+"""Wire format: every key expression and every message of a run, in one place.
+
+Messages are tagged, frozen msgspec Structs encoded as msgpack arrays (compact, and a field added at the end
+stays decodable). Every message carries the schema version. Decoding is strict and never raises into a loop:
+`Channel.decode` returns None for anything malformed, non-finite, of the wrong length or from another
+schema, and counts the reason per key.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import msgspec
+import numpy as np
+
+from swarm._lie import LieGroup
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "Channel",
+    "Cmd",
+    "Control",
+    "Event",
+    "Keys",
+    "Pose",
+    "State",
+    "WorldTick",
+    "channels_for",
+    "flat",
+]
+
+SCHEMA_VERSION = 1
+
+Floats = tuple[float, ...]
+
+
+class _Msg(msgspec.Struct, frozen=True, tag=True, array_like=True, forbid_unknown_fields=True):
+    v: int  # schema version
+
+
+class Pose(_Msg, tag="pose"):
+    """World → agent k: its own pose (its localisation) at the start of `tick`."""
+
+    agent: int
+    tick: int
+    t_s: float
+    g: Floats  # d·d entries, row-major homogeneous matrix
+
+
+class State(_Msg, tag="state"):
+    """Agent k → its out-neighbours (and the recorder): what a law needs of k at `tick`."""
+
+    agent: int
+    tick: int
+    t_s: float  # sim time of the pose
+    stamp_ns: int  # sender's wall clock at publication (latency, staleness)
+    seq: int  # per-sender sequence number, for gap (zenoh drop) and reordering detection
+    g: Floats  # k's pose at `tick`, d·d entries
+    aux: Floats  # k's auxiliary state at `tick`, m entries
+    xi: Floats  # the left velocity k applied over the previous tick, n entries
+
+
+class Cmd(_Msg, tag="cmd"):
+    """Agent k → world: the left velocity to apply over [tick, tick + 1)."""
+
+    agent: int
+    tick: int
+    seq: int
+    xi: Floats  # n entries
+    used: tuple[int, ...]  # in-neighbours whose state went into this command: row k of the delivered adjacency
+
+
+class WorldTick(_Msg, tag="tick"):
+    """World → recorder: the truth of one tick, batched (one message per tick, not one per agent)."""
+
+    tick: int
+    t_s: float
+    g: Floats  # N·d·d
+    xi: Floats  # N·n: applied over [tick, tick + 1)
+    alive: tuple[int, ...]  # agents integrated this tick
+    adjacency: tuple[int, ...]  # flattened N·N, a[k, j] = 1 when j's state reached k's command
+
+
+class Control(_Msg, tag="control"):
+    """Coordinator → everyone: start, stop. `arg` is command-specific JSON-able text."""
+
+    command: str
+    t_wall_ns: int
+    arg: str = ""
+
+
+class Event(_Msg, tag="event"):
+    """Anything worth a line in the run's event log: joins, leaves, crashes, faults, rejections."""
+
+    source: str
+    kind: str
+    t_s: float
+    text: str
+
+
+AnyMsg = Pose | State | Cmd | WorldTick | Control | Event
+M = TypeVar("M", Pose, State, Cmd, WorldTick, Control, Event)
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one run. Everything lives under `swarm/<run-id>/`, so runs never cross."""
+
+    run_id: str
+
+    def __post_init__(self) -> None:
+        if not self.run_id or any(c in self.run_id for c in "/*$?#[] "):
+            raise ValueError(f"run id {self.run_id!r}: must be non-empty, without / * $ ? # [ ] or spaces")
+
+    @property
+    def root(self) -> str:
+        return f"swarm/{self.run_id}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.root}/**"
+
+    def pose(self, k: int | str) -> str:
+        return f"{self.root}/world/pose/{k}"
+
+    def state(self, k: int | str) -> str:
+        return f"{self.root}/agent/{k}/state"
+
+    def cmd(self, k: int | str) -> str:
+        return f"{self.root}/agent/{k}/cmd"
+
+    @property
+    def world_tick(self) -> str:
+        return f"{self.root}/world/tick"
+
+    def control(self, what: str = "run") -> str:
+        return f"{self.root}/control/{what}"
+
+    @property
+    def events(self) -> str:
+        return f"{self.root}/events"
+
+    def alive(self, role: str, k: int | str = 0) -> str:
+        return f"{self.root}/alive/{role}/{k}"
+
+    def alive_all(self, role: str = "*") -> str:
+        return f"{self.root}/alive/{role}/*"
+
+    @staticmethod
+    def last_segment_int(key: str, *, from_end: int = 1) -> int | None:
+        try:
+            return int(str(key).split("/")[-from_end])
+        except (ValueError, IndexError):
+            return None
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(x) for x in values)
+
+
+@dataclass
+class Channel(Generic[M]):
+    """One decoder per channel, with the shape checks of this run (d, n, m, N) and per-key reject counts."""
+
+    type: type[M]
+    lengths: dict[str, int] = field(default_factory=dict)  # field → required tuple length
+    n_agents: int | None = None
+    check: Callable[[M], str | None] | None = None  # semantic check: returns the reason to reject, or None
+    rejected: Counter = field(default_factory=Counter)  # (key, reason) → count
+    accepted: int = 0
+
+    def __post_init__(self) -> None:
+        self._decoder = msgspec.msgpack.Decoder(AnyMsg)
+        self._encoder = msgspec.msgpack.Encoder()
+
+    def encode(self, msg: M) -> bytes:
+        return self._encoder.encode(msg)
+
+    def decode(self, payload: bytes, *, key: str = "") -> M | None:
+        try:
+            msg = self._decoder.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, OverflowError):
+            return self._reject(key, "malformed")
+        if not isinstance(msg, self.type):
+            return self._reject(key, "wrong type")
+        if msg.v != SCHEMA_VERSION:
+            return self._reject(key, "schema version")
+        for name, length in self.lengths.items():
+            val = getattr(msg, name)
+            if len(val) != length:
+                return self._reject(key, f"{name} length")
+            if not _finite(val):
+                return self._reject(key, f"{name} non-finite")
+        for name in ("t_s",):
+            if hasattr(msg, name) and not math.isfinite(getattr(msg, name)):
+                return self._reject(key, "t_s non-finite")
+        n = self.n_agents
+        if n is not None:
+            agent = getattr(msg, "agent", 0)
+            if not 0 <= agent < n:
+                return self._reject(key, "agent id")
+            used = getattr(msg, "used", ())
+            if any(not 0 <= j < n for j in used):
+                return self._reject(key, "neighbour id")
+        if getattr(msg, "tick", 0) < 0 or getattr(msg, "seq", 0) < 0:
+            return self._reject(key, "negative counter")
+        if self.check is not None:
+            reason = self.check(msg)
+            if reason:
+                return self._reject(key, reason)
+        self.accepted += 1
+        return msg
+
+    def _reject(self, key: str, reason: str) -> None:
+        self.rejected[(key, reason)] += 1
+        return None
+
+    @property
+    def n_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+
+def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int) -> dict[str, Channel]:
+    """The decoders a run needs, with its fixed tuple lengths and a pose check (orthogonal rotation, last row)."""
+    d, n = group.matrix_dim, group.dim
+    d2, algebra_dim = d * d, n
+
+    def pose_ok(msg) -> str | None:
+        try:
+            group.validate(np.asarray(msg.g, dtype=float).reshape(d, d))
+        except ValueError:
+            return "invalid pose"
+        return None
+
+    return {
+        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok),
+        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok),
+        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents),
+        "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
+                                    "adjacency": n_agents * n_agents}, None),
+        "control": Channel(Control),
+        "event": Channel(Event),
+    }
+
+
+def flat(x: np.ndarray) -> tuple[float, ...]:
+    return tuple(np.asarray(x, dtype=float).ravel().tolist())
