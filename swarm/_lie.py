@@ -44,7 +44,8 @@ def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.where(small, 1.0, theta)
     t2 = theta * theta
     a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(t) / t)
-    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(t)) / (t * t))
+    # 1 − cos t = 2 sin²(t/2): the direct difference loses digits just above _SMALL (a jump at the switch).
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / (t * t))
     c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - np.sin(t)) / (t * t * t))
     return a, b, c
 
@@ -325,7 +326,7 @@ def _se2_V_coeffs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     t = np.where(small, 1.0, w)
     w2 = w * w
     a = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, np.sin(t) / t)
-    b = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, (1.0 - np.cos(t)) / t)
+    b = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / t)
     return a, b
 
 
