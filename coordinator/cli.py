@@ -56,6 +56,61 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     return 0 if report.coordinated else 1
 
 
+def _child_signals(node) -> None:
+    """SIGTERM/SIGINT stop a world or agent cleanly: counters reported, session closed, exit 0."""
+    import signal
+    import threading
+
+    def stop(_signum, _frame):
+        # node.stop() takes locks a zenoh thread may hold: call it from a thread, not the handler itself.
+        threading.Thread(target=node.stop, daemon=True).start()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+
+def _cmd_world(args: argparse.Namespace) -> int:
+    from sim_world._process import WorldProcess
+    from swarm.scenario import load_scenario
+    from swarm.transport import ZenohOptions
+
+    sc = load_scenario(args.scenario)
+    with WorldProcess(sc, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
+                      clock=args.clock or sc.runtime.clock) as world:
+        _child_signals(world)
+        world.run()
+        return 3 if world.counters["stalls"] else 0
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from agent import AgentProcess
+    from swarm.scenario import load_scenario
+    from swarm.transport import ZenohOptions
+
+    sc = load_scenario(args.scenario)
+    if not 0 <= args.id < sc.n_agents:
+        print(f"swarm agent: --id {args.id}: the scenario has agents 0..{sc.n_agents - 1}", file=sys.stderr)
+        return 2
+    with AgentProcess(sc, agent_id=args.id, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
+                      clock=args.clock or sc.runtime.clock) as agent:
+        _child_signals(agent)
+        agent.run()
+        return 3 if agent.counters["stalls"] else 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from coordinator._run import run_swarm
+    from swarm.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
+                       topology=args.zenoh_topology, run_id=args.run_id)
+    return result.exit_code
+
+
+DEFAULT_SCENARIO = "se2-steering-switch"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="swarm", description="lieswarm: coordinated motion on Lie groups")
     sub = p.add_subparsers(dest="command", required=True)
@@ -67,6 +122,29 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("scenario", help="a TOML file or a built-in scenario name (see `swarm scenarios`)")
     s.add_argument("--out", help="output directory (default runs/reference-<name>/)")
     s.set_defaults(func=_cmd_reference)
+
+    from swarm.transport import ZenohOptions
+
+    s = sub.add_parser("run", help="run the distributed swarm: world + N agent processes over zenoh")
+    s.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                   help=f"a TOML file or a built-in name (default {DEFAULT_SCENARIO})")
+    s.add_argument("--clock", choices=["lockstep", "realtime"], help="default: the scenario's runtime.clock")
+    s.add_argument("--out", help="run directory (default runs/<run-id>/)")
+    s.add_argument("--run-id", help="default: <scenario>-<date>-<time>-<random>")
+    s.add_argument("--zenoh-topology", choices=["peer", "router"], default="peer",
+                   help="peer: meshed peers (default); router: the coordinator hosts a router, children are clients")
+    s.set_defaults(func=_cmd_run)
+
+    for name, func, text in (("world", _cmd_world, "the world process (spawned by `swarm run`)"),
+                             ("agent", _cmd_agent, "one agent process (spawned by `swarm run`)")):
+        s = sub.add_parser(name, help=text)
+        s.add_argument("scenario")
+        if name == "agent":
+            s.add_argument("--id", type=int, required=True, help="agent index, 0..N-1")
+        s.add_argument("--run-id", required=True)
+        s.add_argument("--clock", choices=["lockstep", "realtime"])
+        ZenohOptions.add_cli_args(s)
+        s.set_defaults(func=func)
     return p
 
 

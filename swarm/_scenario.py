@@ -24,6 +24,7 @@ __all__ = [
     "GainsSpec",
     "GraphSpec",
     "InitSpec",
+    "RuntimeSpec",
     "Scenario",
     "ScenarioError",
     "ScheduleSpec",
@@ -91,6 +92,19 @@ class ConvergenceSpec(_Spec):
     length_scale_m: float = 1.0  # L of the weighted norm on se(n)
 
 
+class RuntimeSpec(_Spec):
+    """How the distributed run behaves; the reference swarm ignores it."""
+
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    # realtime: the world holds an agent's last command this long, then applies the rest point of C (u = 0).
+    stale_after_s: float = 0.1
+    # realtime: a neighbour's state older than this (wall clock) is not used.
+    neighbour_timeout_s: float = 0.25
+    # lockstep: a tick that waits longer than this for a message ends the run with a clear error.
+    stall_timeout_s: float = 10.0
+    startup_timeout_s: float = 60.0
+
+
 class Scenario(_Spec):
     name: str
     group: str
@@ -106,6 +120,7 @@ class Scenario(_Spec):
     graph: GraphSpec = msgspec.field(default_factory=GraphSpec)
     init: InitSpec = msgspec.field(default_factory=InitSpec)
     convergence: ConvergenceSpec = msgspec.field(default_factory=ConvergenceSpec)
+    runtime: RuntimeSpec = msgspec.field(default_factory=RuntimeSpec)
     record_every: int = 1
 
     # -- derived --------------------------------------------------------------------------------
@@ -227,6 +242,10 @@ def _validate(sc: Scenario) -> Scenario:
         raise ScenarioError(f"init.position_scale: must be ≥ 0, got {ini.position_scale}")
     if sc.law == "se2_circle_estimator" and sc.omega0 == 0.0:
         raise ScenarioError("omega0: the circle estimator needs a non-zero turning rate")
+    for name in ("stale_after_s", "neighbour_timeout_s", "stall_timeout_s", "startup_timeout_s"):
+        v = getattr(sc.runtime, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ScenarioError(f"runtime.{name}: must be a positive number of seconds, got {v}")
     if sc.omega0 is not None and sc.law != "se2_circle_estimator":
         raise ScenarioError(f"omega0: only used by law 'se2_circle_estimator', not {sc.law!r}")
     return sc
@@ -257,7 +276,8 @@ def decode_scenario(data: bytes | str, *, source: str = "<scenario>") -> Scenari
 
 
 _STRUCT_AT = {"": Scenario, "gains": GainsSpec, "actuation": ActuationSpec, "graph": GraphSpec,
-              "graph.schedule": ScheduleSpec, "init": InitSpec, "convergence": ConvergenceSpec}
+              "graph.schedule": ScheduleSpec, "init": InitSpec, "convergence": ConvergenceSpec,
+              "runtime": RuntimeSpec}
 
 
 def _field_error(msg: str) -> str:

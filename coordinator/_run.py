@@ -1,0 +1,416 @@
+"""`swarm run`: spawn the world and N agents as OS processes, start them together, watch them, stop them
+cleanly, and write the run directory (trajectory.npz, summary.json, logs/).
+
+Children are started with `subprocess` in their own session (a terminal's Ctrl-C reaches only the
+coordinator, which then stops them in order) — never forked after a zenoh session exists.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from swarm._node import Node, publish_control
+from swarm.metrics import e_lic, e_ric
+from swarm.report import convergence_report
+from swarm.scenario import Scenario
+from swarm.trajectory import Trajectory
+from swarm.transport import ZenohOptions, free_tcp_endpoint
+
+__all__ = ["RunResult", "make_run_id", "run_swarm"]
+
+EXIT_OK, EXIT_NOT_COORDINATED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+
+
+def make_run_id(sc: Scenario) -> str:
+    return f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    out_dir: Path
+    exit_code: int
+    coordinated: bool
+    summary: dict = field(default_factory=dict)
+
+
+class _Collector:
+    """The coordinator's view of the run, filled from zenoh callbacks."""
+
+    def __init__(self, node: Node, sc: Scenario, *, echo) -> None:
+        self.node, self.sc, self.echo = node, sc, echo
+        G = sc.lie_group()
+        self.d, self.n_alg, self.m = G.matrix_dim, G.dim, node.law.aux_dim
+        self.lock = threading.Lock()
+        self.ticks: dict[int, object] = {}
+        self.aux: dict[int, dict[int, tuple]] = defaultdict(dict)
+        self.events: list[dict] = []
+        self.counters: dict[str, dict] = {}
+        self.done = threading.Event()
+        self.failed = threading.Event()
+        self.failure = ""
+        self.lost: set[int] = set()
+        self.n_messages = 0
+        self.t0 = time.monotonic()
+        s = node.session
+        self.subs = [
+            s.declare_subscriber(node.keys.world_tick, self._on_tick),
+            s.declare_subscriber(node.keys.state("*"), self._on_state),
+            s.declare_subscriber(node.keys.events, self._on_event),
+        ]
+
+    def _on_tick(self, sample: zenoh.Sample) -> None:
+        msg = self.node.channels["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        with self.lock:
+            self.ticks[msg.tick] = msg
+            self.n_messages += 1
+        if msg.tick >= self.sc.n_steps - 1:
+            self.done.set()
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        msg = self.node.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        with self.lock:
+            self.aux[msg.tick][msg.agent] = msg.aux
+            self.n_messages += 1
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        msg = self.node.channels["event"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        self.record(msg.source, msg.kind, msg.text, t_s=msg.t_s)
+        if msg.kind == "stall":
+            self.failure = f"{msg.source}: {msg.text}"
+            self.failed.set()
+        if msg.kind == "done" and msg.source == "world":
+            self.done.set()
+
+    def record(self, source: str, kind: str, text: str, *, t_s: float | None = None) -> None:
+        wall = time.monotonic() - self.t0
+        with self.lock:
+            if kind == "counters":
+                try:
+                    self.counters[source] = json.loads(text)
+                except ValueError:
+                    self.counters[source] = {"unreadable": text}
+                return
+            self.events.append({"wall_s": round(wall, 4), "t_s": t_s, "source": source, "kind": kind, "text": text})
+        if kind not in ("done",):
+            self.echo(f"[{wall:7.2f} s] {source}: {kind}: {text}")
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        keys = self.node.keys
+        if alive:
+            return
+        if key.startswith(keys.alive("agent", "")):
+            k = keys.last_segment_int(key)
+            if k is not None and k not in self.lost and not self.node.stopped.is_set():
+                self.lost.add(k)
+                self.record(f"agent/{k}", "lost", "liveliness token gone (process died or disconnected)",
+                            t_s=self.latest_t())
+        elif key == keys.alive("world") and not self.node.stopped.is_set():
+            self.record("world", "lost", "liveliness token gone")
+            self.failure = "the world process is gone"
+            self.failed.set()
+
+    def latest_t(self) -> float | None:
+        with self.lock:
+            return max(self.ticks) * self.sc.dt_s if self.ticks else None
+
+    def current_error(self) -> tuple[str, float] | None:
+        with self.lock:
+            if not self.ticks:
+                return None
+            msg = self.ticks[max(self.ticks)]
+        G = self.sc.lie_group()
+        n = self.sc.n_agents
+        g = np.asarray(msg.g).reshape(1, n, self.d, self.d)
+        xi = np.asarray(msg.xi).reshape(1, n, self.n_alg)
+        target = self.node.law.target
+        if target == "RIC":
+            return "E_RIC", float(e_ric(G, xi)[0])
+        e = float(e_lic(G, g, xi)[0])
+        if target == "TC":
+            e = max(e, float(e_ric(G, xi)[0]))
+        return f"E_{target}", e
+
+    def trajectory(self) -> Trajectory:
+        sc, n, d = self.sc, self.sc.n_agents, self.d
+        with self.lock:
+            ticks = sorted(self.ticks)
+            T = len(ticks)
+            g = np.zeros((T, n, d, d))
+            xi = np.zeros((T, n, self.n_alg))
+            adj = np.zeros((T, n, n), dtype=np.uint8)
+            aux = np.full((T, n, self.m), np.nan)
+            for i, t in enumerate(ticks):
+                msg = self.ticks[t]
+                g[i] = np.asarray(msg.g).reshape(n, d, d)
+                xi[i] = np.asarray(msg.xi).reshape(n, self.n_alg)
+                adj[i] = np.asarray(msg.adjacency, dtype=np.uint8).reshape(n, n)
+                for k, a in self.aux.get(t, {}).items():
+                    aux[i, k] = a
+        # realtime: a tick may pass without a fresh state from every agent; carry the last one forward
+        for i in range(1, T):
+            gap = np.isnan(aux[i])
+            aux[i][gap] = aux[i - 1][gap]
+        law = self.node.law
+        return Trajectory(t=np.asarray(ticks, dtype=float) * sc.dt_s, g=g, xi=xi, aux=aux, adjacency=adj,
+                          group=sc.group, law=law.name, dt_s=sc.dt_s, aux_labels=tuple(law.aux_labels),
+                          scenario_toml=sc.to_toml())
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+class _Status:
+    """A progress bar and a live status line on a terminal; a line every few seconds otherwise."""
+
+    def __init__(self, *, enabled: bool) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last = 0.0
+
+    def echo(self, text: str) -> None:
+        if self.tty:
+            sys.stderr.write("\r\033[K")
+        print(text, file=sys.stderr, flush=True)
+
+    def update(self, text: str, *, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if self.tty:
+            if force or now - self.last > 0.1:
+                sys.stderr.write("\r\033[K" + text)
+                sys.stderr.flush()
+                self.last = now
+        elif force or now - self.last > 5.0:
+            print(text, file=sys.stderr, flush=True)
+            self.last = now
+
+    def finish(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+def _bar(done: int, total: int, width: int = 24) -> str:
+    f = int(width * done / max(total, 1))
+    return f"[{'#' * f}{'.' * (width - f)}] {100 * done / max(total, 1):5.1f}%"
+
+
+def _percentiles(samples: list[float]) -> dict:
+    if not samples:
+        return {"n": 0}
+    a = np.asarray(samples)
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = None, topology: str = "peer",
+              run_id: str | None = None, show_status: bool = True, extra_env: dict | None = None) -> RunResult:
+    clock = clock or sc.runtime.clock
+    if clock not in ("lockstep", "realtime"):
+        raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
+    if topology not in ("peer", "router"):
+        raise ValueError(f"--topology: peer or router, not {topology!r}")
+    run_id = run_id or make_run_id(sc)
+    out = Path(out_dir) if out_dir else Path("runs") / run_id
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    scenario_path = out / "scenario.toml"
+    scenario_path.write_text(sc.to_toml())
+    seed_endpoint = free_tcp_endpoint()
+    if topology == "router":
+        own = ZenohOptions(mode="router", listen=[seed_endpoint])
+        child_z = ["-m", "client", "-e", seed_endpoint]
+    else:
+        own = ZenohOptions(mode="peer", listen=[seed_endpoint])
+        child_z = ["-m", "peer", "-e", seed_endpoint, "-l", "tcp/127.0.0.1:0"]
+    status = _Status(enabled=show_status)
+    t_wall0 = time.monotonic()
+    interrupted = threading.Event()
+    previous = {}
+
+    def on_signal(signum, _frame):
+        interrupted.set()
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    procs: dict[str, subprocess.Popen] = {}
+    logs = []
+    node = Node(sc, role="coordinator", index=0, run_id=run_id, zenoh_options=own)
+    collector = _Collector(node, sc, echo=status.echo)
+    node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
+    exit_code = EXIT_OK
+    failure = ""
+    try:
+        node.announce(peers=[], timeout_s=1.0)
+        env = {**os.environ, **(extra_env or {})}
+        base = [sys.executable, "-m", "coordinator.cli"]
+        common = [str(scenario_path), "--run-id", run_id, "--clock", clock, *child_z]
+        cmds = {"world": [*base, "world", *common]}
+        for k in range(sc.n_agents):
+            cmds[f"agent-{k}"] = [*base, "agent", "--id", str(k), *common]
+        for name, cmd in cmds.items():
+            log = open(out / "logs" / f"{name}.log", "wb")
+            logs.append(log)
+            procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                           env=env, start_new_session=True)
+        ready = [node.keys.alive("world-ready")] + [node.keys.alive("agent-ready", k) for k in range(sc.n_agents)]
+        deadline = time.monotonic() + sc.runtime.startup_timeout_s
+        while True:
+            up = node.alive_keys()
+            n_up = sum(k in up for k in ready)
+            status.update(f"starting {_bar(n_up, len(ready))} {n_up}/{len(ready)} processes ready")
+            if n_up == len(ready):
+                break
+            dead = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
+            if dead:
+                raise RuntimeError(f"process(es) exited during start-up: {dead} (see {out / 'logs'})")
+            if interrupted.is_set():
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                missing = [k for k in ready if k not in up]
+                raise RuntimeError(f"not ready after {sc.runtime.startup_timeout_s:g} s: {missing}")
+            time.sleep(0.05)  # polling the liveliness watcher's set; the wait itself is on tokens
+        status.update("", force=True)
+        collector.t0 = time.monotonic()
+        publish_control(node.session, node.keys, "start", json.dumps({"clock": clock}))
+        collector.record("coordinator", "start", f"{sc.n_agents} agents, clock {clock}, zenoh {topology}", t_s=0.0)
+        last_msgs, last_t = 0, time.monotonic()
+        rate = 0.0
+        while not collector.done.is_set():
+            if collector.failed.is_set():
+                failure = collector.failure
+                break
+            if interrupted.is_set():
+                failure = "interrupted"
+                break
+            crashed = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
+            if crashed.get("world") is not None:
+                failure = f"the world exited with code {crashed['world']}"
+                break
+            now = time.monotonic()
+            if now - last_t > 0.5:
+                rate = (collector.n_messages - last_msgs) / (now - last_t)
+                last_msgs, last_t = collector.n_messages, now
+            done = len(collector.ticks)
+            err = collector.current_error()
+            err_text = f"{err[0]} {err[1]:.2e}" if err else ""
+            alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
+            status.update(f"{_bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
+                          f"{rate:7.0f} msg/s  {err_text}")
+            collector.done.wait(0.1)
+        status.finish()
+    except KeyboardInterrupt:
+        failure = "interrupted"
+    except RuntimeError as exc:
+        failure = str(exc)
+    finally:
+        node.stopped.set()
+        try:
+            publish_control(node.session, node.keys, "stop")
+        except Exception as exc:  # the session itself may be what failed; the processes are still ours to end
+            failure = failure or f"could not publish stop: {exc}"
+        expected = {"world"} | {f"agent/{k}" for k in range(sc.n_agents) if k not in collector.lost}
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end and not expected <= set(collector.counters):
+            if all(p.poll() is not None for p in procs.values()):
+                break
+            time.sleep(0.05)
+        codes = _stop_children(procs)
+        collector.close()
+        node.close()
+        for log in logs:
+            log.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    wall_s = time.monotonic() - t_wall0
+    bad_children = {name: c for name, c in codes.items() if c != 0 and name.replace("agent-", "") not in
+                    {str(k) for k in collector.lost}}
+    traj = collector.trajectory() if collector.ticks else None
+    summary: dict = {"run_id": run_id, "scenario": sc.name, "clock": clock, "zenoh_topology": topology,
+                     "n_agents": sc.n_agents, "ticks": len(collector.ticks), "n_steps": sc.n_steps,
+                     "wall_s": round(wall_s, 3), "failure": failure or None, "exit_codes": codes}
+    coordinated = False
+    if traj is not None and len(traj.t) > 0:
+        traj.save(out / "trajectory.npz")
+        report = convergence_report(sc, traj)
+        coordinated = report.coordinated and not failure
+        summary["convergence"] = report.to_dict()
+        print(report.text)
+    summary |= _link_table(sc, collector)
+    summary["events"] = collector.events
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    if failure or bad_children:
+        exit_code = EXIT_FAILED
+        print(f"FAILED: {failure or ''} {('children: ' + str(bad_children)) if bad_children else ''}".strip())
+    elif not coordinated:
+        exit_code = EXIT_NOT_COORDINATED
+    print(f"run {run_id}: {len(collector.ticks)}/{sc.n_steps} ticks in {wall_s:.1f} s; wrote {out}")
+    return RunResult(run_id, out, exit_code, coordinated, summary)
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    raise TypeError(type(x).__name__)
+
+
+def _link_table(sc: Scenario, col: _Collector) -> dict:
+    counters = col.counters
+    sent = {k: counters.get(f"agent/{k}", {}).get("counters", {}).get("states sent", 0) for k in range(sc.n_agents)}
+    links, latency = [], []
+    for k in range(sc.n_agents):
+        c = counters.get(f"agent/{k}", {})
+        latency += c.get("latency_ms", [])
+        for j, v in sorted(c.get("links", {}).items(), key=lambda kv: int(kv[0])):
+            links.append({"src": int(j), "dst": k, "sent": sent[int(j)], "delivered": v["delivered"],
+                          "used": v["used"], "dropped_zenoh": v["zenoh_dropped"], "dropped_channel": 0,
+                          "stale": v["stale"]})
+    rejected = {src: c.get("rejected", {}) for src, c in counters.items() if c.get("rejected")}
+    other = {src: c.get("counters", {}) for src, c in counters.items()}
+    missing = sorted({"world", *(f"agent/{k}" for k in range(sc.n_agents))} - set(counters) -
+                     {f"agent/{k}" for k in col.lost})
+    return {"links": links, "latency_ms": _percentiles(latency), "rejected": rejected, "counters": other,
+            "counters_missing": missing}
+
+
+def _stop_children(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int]:
+    deadline = time.monotonic() + grace_s
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for p in procs.values():
+        if p.poll() is None:
+            p.terminate()
+    for p in procs.values():
+        try:
+            p.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return {name: p.returncode for name, p in procs.items()}

@@ -1,0 +1,193 @@
+"""`swarm world SCENARIO`: the process that holds the true poses and integrates g ← g·exp(dt ξ).
+
+It tells each agent its own pose, applies each agent's latest admissible command, and publishes the truth of
+every tick in one batched message for the recorder. A command outside the agent's actuation set C, or
+malformed, is rejected and counted, never integrated.
+
+Stale-command policy (realtime): an agent's last command is held for `runtime.stale_after_s`; after that the
+world applies the rest point of the actuation set, ξ = a (u = 0: a steering vehicle goes straight at its
+fixed speed, a fully actuated body stops), and counts every such tick.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from sim_world._dynamics import integrate
+from swarm._node import Node
+from swarm.scenario import Scenario, initial_state
+from swarm.transport import ZenohOptions, declare_publisher
+from swarm.wire import Cmd, Pose, WorldTick, flat
+
+__all__ = ["WorldProcess", "run_world"]
+
+_C_TOL = 1e-9
+
+
+class WorldProcess(Node):
+    def __init__(self, sc: Scenario, *, run_id: str, zenoh_options: ZenohOptions, clock: str) -> None:
+        self.clock = clock
+        g0, _ = initial_state(sc)
+        self.g = g0
+        n = sc.n_agents
+        self.n = n
+        self._cond = threading.Condition()
+        self._cmds: dict[int, Cmd] = {}  # lockstep: this tick's commands
+        self._latest: dict[int, tuple[Cmd, float]] = {}  # realtime: (command, monotonic receive time)
+        self._alive = set(range(n))
+        self._joined: set[int] = set()
+        self.tick = 0
+        super().__init__(sc, role="world", index=0, run_id=run_id, zenoh_options=zenoh_options)
+        realtime = clock == "realtime"
+        # Lockstep: a lost pose would stall the tick. Realtime: the next pose supersedes a dropped one.
+        congestion = "drop" if realtime else "block"
+        self._pose_pubs = [declare_publisher(self.session, self.keys.pose(k), congestion=congestion, express=realtime)
+                           for k in range(n)]
+        # The truth feed is what the recording is made of: it must not lose ticks.
+        self._tick_pub = declare_publisher(self.session, self.keys.world_tick, congestion="block")
+        self._cmd_sub = self.session.declare_subscriber(self.keys.cmd("*"), self._on_cmd)
+        self._act = self.law.actuation
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        msg = self.channels["cmd"].decode(sample.payload.to_bytes(), key=key)
+        if msg is None:
+            return
+        if key != self.keys.cmd(msg.agent):
+            self.channels["cmd"].rejected[(key, "agent id does not match key")] += 1
+            return
+        if self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:
+            self.channels["cmd"].rejected[(key, "outside actuation set C")] += 1
+            return
+        with self._cond:
+            if self.clock == "lockstep":
+                if msg.tick != self.tick:
+                    self.channels["cmd"].rejected[(key, "not for the current tick")] += 1
+                    return
+                self._cmds[msg.agent] = msg
+            else:
+                prev = self._latest.get(msg.agent)
+                if prev is not None and msg.seq <= prev[0].seq:
+                    self.counters["commands out of order"] += 1
+                    return
+                self._latest[msg.agent] = (msg, time.monotonic())
+            self._cond.notify_all()
+
+    def on_stop(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        if key.startswith(self.keys.alive("agent", "")):
+            k = self.keys.last_segment_int(key)
+            if k is None or not 0 <= k < self.n:
+                return
+            with self._cond:
+                if alive:
+                    self._alive.add(k)
+                    self._joined.add(k)
+                elif k in self._alive:
+                    self._alive.discard(k)
+                    self.counters["agents lost"] += 1
+                self._cond.notify_all()
+
+    # -- one tick ----------------------------------------------------------------------------------
+    def _publish_poses(self, alive: set[int]) -> None:
+        t_s = self.tick * self.scenario.dt_s
+        enc = self.channels["pose"].encode
+        for k in sorted(alive):
+            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k]))))
+
+    def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
+        n = self.n
+        adj = np.zeros((n, n), dtype=np.uint8)
+        for k, js in used.items():
+            adj[k, list(js)] = 1
+        tick = WorldTick(v=1, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g), xi=flat(xi),
+                         alive=tuple(sorted(alive)), adjacency=tuple(adj.ravel().tolist()))
+        self._tick_pub.put(self.channels["tick"].encode(tick))
+        g_next = integrate(self.group, self.g, xi, dt_s=self.scenario.dt_s)
+        # An agent that is gone does not move: its row keeps its last pose.
+        dead = [k for k in range(n) if k not in alive]
+        g_next[dead] = self.g[dead]
+        self.g = g_next
+        self.tick += 1
+
+    def run_lockstep(self) -> None:
+        sc = self.scenario
+        stall = sc.runtime.stall_timeout_s
+        while self.tick < sc.n_steps and not self.stopped.is_set():
+            with self._cond:
+                alive = set(self._alive)
+            self._publish_poses(alive)
+            with self._cond:
+                ok = self._cond.wait_for(lambda: set(self._alive) <= set(self._cmds) or self.stopped.is_set(),
+                                         timeout=stall)
+                if self.stopped.is_set():
+                    return
+                if not ok:
+                    missing = sorted(set(self._alive) - set(self._cmds))
+                    self.counters["stalls"] += 1
+                    self.event("stall", f"tick {self.tick}: no command from agents {missing} within {stall:g} s",
+                               t_s=self.tick * sc.dt_s)
+                    return
+                cmds, self._cmds = self._cmds, {}
+                alive = set(self._alive) & set(cmds)
+            xi = np.zeros((self.n, self.group.dim))
+            for k in alive:
+                xi[k] = cmds[k].xi
+            self._advance(xi, alive, {k: cmds[k].used for k in alive})
+        self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
+
+    def run_realtime(self) -> None:
+        sc = self.scenario
+        period = sc.dt_s
+        hold = sc.runtime.stale_after_s
+        rest = np.broadcast_to(self._act.a, (self.n, self.group.dim))
+        start = time.monotonic()
+        while self.tick < sc.n_steps and not self.stopped.is_set():
+            with self._cond:
+                alive = set(self._alive)
+                latest = dict(self._latest)
+            self._publish_poses(alive)
+            now = time.monotonic()
+            xi = np.array(rest, dtype=float)
+            used: dict[int, tuple[int, ...]] = {}
+            for k in alive:
+                got = latest.get(k)
+                if got is None or now - got[1] > hold:
+                    self.counters["stale command ticks"] += 1
+                    used[k] = ()
+                    continue
+                xi[k] = got[0].xi
+                used[k] = got[0].used  # the applied command carries j's information into this tick
+            self._advance(xi, alive, used)
+            delay = start + self.tick * period - time.monotonic()
+            if delay > 0:
+                self.stopped.wait(delay)
+            else:
+                self.counters["deadline misses"] += 1
+        self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
+
+    def run(self) -> None:
+        peers = [self.keys.alive("coordinator")] + [self.agent_key(k) for k in range(self.n)]
+        self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
+        self.started.wait()
+        if not self.stopped.is_set():
+            (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
+        self.stopped.wait()
+        self.report_counters({"ticks": self.tick})
+
+    def close(self) -> None:
+        self._cmd_sub.undeclare()
+        super().close()
+
+
+def run_world(sc: Scenario, *, run_id: str, zenoh_options: ZenohOptions, clock: str) -> int:
+    with WorldProcess(sc, run_id=run_id, zenoh_options=zenoh_options, clock=clock) as world:
+        world.run()
+        return 1 if world.counters["stalls"] else 0

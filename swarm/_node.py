@@ -1,0 +1,126 @@
+"""What every process of a run shares: its zenoh session, the run's keys and decoders, the control channel,
+the event log and the start/stop handshake. A thin shell: the maths never sees any of it."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter
+
+import zenoh
+
+from swarm._scenario import Scenario
+from swarm._wire import Channel, Control, Event, Keys, channels_for
+from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, declare_token, open_session
+
+__all__ = ["Node", "wall_ns"]
+
+
+def wall_ns() -> int:
+    return time.time_ns()
+
+
+class Node:
+    """One participant of a run (world, agent k or coordinator).
+
+    Handshake: declare every subscriber, then the `alive` token; wait until the peers this process talks to
+    are visible (their declarations precede their tokens on the same link, so once a token is seen, their
+    subscribers are known and nothing published to them is lost); then declare the `ready` token. The
+    coordinator starts the run once every `ready` token is up.
+    """
+
+    def __init__(self, sc: Scenario, *, role: str, index: int, run_id: str, zenoh_options: ZenohOptions) -> None:
+        self.scenario = sc
+        self.role, self.index = role, index
+        self.name = f"{role}/{index}" if role == "agent" else role
+        self.keys = Keys(run_id)
+        self.law = sc.build_law()
+        self.group = sc.lie_group()
+        self.channels: dict[str, Channel] = channels_for(self.group, n_agents=sc.n_agents,
+                                                         aux_dim=self.law.aux_dim)
+        self.counters: Counter = Counter()
+        self.started = threading.Event()
+        self.stopped = threading.Event()
+        self.start_arg: dict = {}
+        self.session: zenoh.Session = open_session(zenoh_options)
+        self._tokens: list = []
+        self._events = declare_publisher(self.session, self.keys.events, congestion="block")
+        self._control_sub = self.session.declare_subscriber(self.keys.control("run"), self._on_control)
+        self._watcher = LivelinessWatcher(self.session, self.keys.alive_all(), on_change=self._on_liveliness)
+
+    # -- control ------------------------------------------------------------------------------------
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        msg = self.channels["control"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        if msg.command == "start":
+            try:
+                self.start_arg = json.loads(msg.arg) if msg.arg else {}
+            except ValueError:
+                self.start_arg = {}
+            self.started.set()
+        elif msg.command == "stop":
+            self.stop()
+
+    def stop(self) -> None:
+        """Idempotent; safe from any thread (zenoh callbacks, signal handlers)."""
+        self.stopped.set()
+        self.started.set()  # release anyone still waiting for a start that will not come
+        self.on_stop()
+
+    def on_stop(self) -> None:
+        """Subclass hook: wake whatever the process waits on."""
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        if not alive and key == self.keys.alive("coordinator"):
+            # Without the coordinator nobody records or stops the run: stop instead of running on.
+            self.stop()
+        self.on_liveliness(key, alive)
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        """Subclass hook; runs on a zenoh thread."""
+
+    # -- handshake ------------------------------------------------------------------------------------
+    def announce(self, *, peers: list[str], timeout_s: float) -> None:
+        self._tokens.append(declare_token(self.session, self.keys.alive(self.role, self.index)))
+        self._watcher.wait_alive(peers, timeout=timeout_s)
+        self._tokens.append(declare_token(self.session, self.keys.alive(f"{self.role}-ready", self.index)))
+
+    def alive_keys(self) -> frozenset[str]:
+        return self._watcher.alive()
+
+    def agent_key(self, k: int) -> str:
+        return self.keys.alive("agent", k)
+
+    # -- events ---------------------------------------------------------------------------------------
+    def event(self, kind: str, text: str, *, t_s: float = 0.0) -> None:
+        msg = Event(v=1, source=self.name, kind=kind, t_s=t_s, text=text)
+        self._events.put(self.channels["event"].encode(msg))
+
+    def report_counters(self, extra: dict | None = None) -> None:
+        rejected = {f"{key} [{reason}]": n for ch in self.channels.values() for (key, reason), n in ch.rejected.items()}
+        body = {"counters": dict(self.counters), "rejected": rejected, **(extra or {})}
+        self.event("counters", json.dumps(body))
+
+    def close(self) -> None:
+        for tok in self._tokens:
+            tok.undeclare()
+        self._tokens.clear()
+        self._watcher.close()
+        self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def publish_control(session: zenoh.Session, keys: Keys, command: str, arg: str = "") -> None:
+    from swarm._wire import SCHEMA_VERSION
+
+    channel = Channel(Control)
+    session.put(keys.control("run"), channel.encode(Control(v=SCHEMA_VERSION, command=command, t_wall_ns=wall_ns(),
+                                                            arg=arg)),
+                congestion_control=zenoh.CongestionControl.BLOCK)
