@@ -32,7 +32,7 @@ from swarm.transport import ZenohOptions, free_tcp_endpoint
 
 __all__ = ["RunResult", "make_run_id", "run_swarm"]
 
-EXIT_OK, EXIT_NOT_COORDINATED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+EXIT_OK, EXIT_NOT_COORDINATED, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 def make_run_id(sc: Scenario) -> str:
@@ -226,7 +226,8 @@ def _percentiles(samples: list[float]) -> dict:
 
 
 def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = None, topology: str = "peer",
-              run_id: str | None = None, show_status: bool = True, extra_env: dict | None = None) -> RunResult:
+              run_id: str | None = None, listen: str | None = None, show_status: bool = True,
+              extra_env: dict | None = None) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -237,7 +238,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     (out / "logs").mkdir(parents=True, exist_ok=True)
     scenario_path = out / "scenario.toml"
     scenario_path.write_text(sc.to_toml())
-    seed_endpoint = free_tcp_endpoint()
+    seed_endpoint = listen or free_tcp_endpoint()
     if topology == "router":
         own = ZenohOptions(mode="router", listen=[seed_endpoint])
         child_z = ["-m", "client", "-e", seed_endpoint]
@@ -359,9 +360,15 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         summary["convergence"] = report.to_dict()
         print(report.text)
     summary |= _link_table(sc, collector)
+    own_rejects = {f"{key} [{why}]": c for ch in node.channels.values() for (key, why), c in ch.rejected.items()}
+    if own_rejects:
+        summary["rejected"]["coordinator"] = own_rejects
     summary["events"] = collector.events
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
-    if failure or bad_children:
+    if failure == "interrupted":
+        exit_code = EXIT_INTERRUPTED
+        print("interrupted: every process was stopped")
+    elif failure or bad_children:
         exit_code = EXIT_FAILED
         print(f"FAILED: {failure or ''} {('children: ' + str(bad_children)) if bad_children else ''}".strip())
     elif not coordinated:

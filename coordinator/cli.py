@@ -104,7 +104,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
-                       topology=args.zenoh_topology, run_id=args.run_id)
+                       topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen)
     return result.exit_code
 
 
@@ -133,6 +133,9 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--run-id", help="default: <scenario>-<date>-<time>-<random>")
     s.add_argument("--zenoh-topology", choices=["peer", "router"], default="peer",
                    help="peer: meshed peers (default); router: the coordinator hosts a router, children are clients")
+    s.add_argument("--listen", metavar="ENDPOINT",
+                   help="the coordinator's zenoh endpoint that children (and remote agents) connect to "
+                        "(default: a free tcp port on 127.0.0.1)")
     s.set_defaults(func=_cmd_run)
 
     for name, func, text in (("world", _cmd_world, "the world process (spawned by `swarm run`)"),

@@ -1,0 +1,230 @@
+"""The distributed runtime: world + agents + coordinator as real processes over real zenoh (loopback,
+multicast off, free ports)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from sim_world import run_reference
+from tests import _runs as R
+
+SEED = 20261213
+print(f"test_runtime seed {SEED}")
+
+LAW_SCENARIOS = {
+    "ric": "ric-se3-ring",
+    "lic": "lic-se2-ring",
+    "tc_general": "tc-general-se3-ring",
+    "tc_biinvariant": "so3-underactuated-b-ring",
+    "lic_underactuated": "lic-underactuated-se2-switch",
+    "se3_steering_linear": "se3-steering-linear-switch",
+    "se3_steering_helical": "se3-steering-helical-switch",
+    "se2_steering": "se2-steering-switch",
+    "se2_circle_estimator": "se2-circle-estimator-switch",
+}
+
+
+def assert_matches_reference(sc, out):
+    tr, summary = R.load(out)
+    ref = run_reference(sc)
+    assert summary["ticks"] == sc.n_steps
+    for name in ("g", "xi", "aux"):
+        err = np.max(np.abs(getattr(tr, name) - getattr(ref, name)))
+        assert err <= 1e-9, f"{name}: lockstep differs from the reference by {err:.3g}"
+    np.testing.assert_array_equal(tr.adjacency, ref.adjacency)
+    np.testing.assert_allclose(tr.t, ref.t, atol=1e-12)
+    return tr, summary
+
+
+@pytest.mark.parametrize("graph", ["ring", "switch"])
+@pytest.mark.parametrize("law", sorted(LAW_SCENARIOS))
+def test_lockstep_equals_reference(law, graph, tmp_path):
+    sc = R.scenario(LAW_SCENARIOS[law], graph=graph, n_agents=6, duration_s=1.0, seed=SEED)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1 = ran fine, not yet coordinated after 1 s
+    _, summary = assert_matches_reference(sc, out)
+    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+    links = summary["links"]
+    assert links and all(link["dropped_zenoh"] == 0 and link["delivered"] == link["sent"] for link in links)
+    assert summary["counters_missing"] == []
+
+
+def test_lockstep_equals_reference_through_a_router(tmp_path):
+    sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    _, summary = assert_matches_reference(sc, out)
+    assert summary["zenoh_topology"] == "router"
+
+
+REALTIME = [  # one per group, each coordinating within a few seconds of wall time
+    ("tc-biinvariant-so3-ring", {"duration_s": 10.0}),
+    ("tc-biinvariant-se2-ring", {"duration_s": 10.0}),
+    ("tc-general-se3-ring", {"duration_s": 14.0}),
+]
+
+
+@pytest.mark.parametrize(("name", "overrides"), REALTIME, ids=[n for n, _ in REALTIME])
+def test_realtime_coordinates(name, overrides, tmp_path):
+    import msgspec
+
+    sc = R.scenario(name, seed=SEED, **overrides)
+    sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
+    proc, out = R.run(sc, tmp_path, "--clock", "realtime")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    tr, summary = R.load(out)
+    assert summary["convergence"]["coordinated"]
+    ref = run_reference(sc)
+    # the same limit behaviour as the reference, within what wall-clock scheduling jitter allows
+    assert summary["ticks"] == sc.n_steps
+    assert np.isfinite(tr.g).all() and np.isfinite(tr.aux).all()
+    assert tr.adjacency.sum() > 0.9 * ref.adjacency.sum()
+
+
+def _spawn(sc, tmp_path, *args):
+    out = tmp_path / "run"
+    return subprocess.Popen(R.swarm_cmd("run", str(R.write(sc, tmp_path)), "--out", str(out), *args),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=R.env(tmp_path),
+                            cwd=R.ROOT), out
+
+
+class _Lines:
+    """Reads a process's output on a thread; `wait_for` blocks on a matching line (no sleeps)."""
+
+    def __init__(self, proc):
+        self.lines: list[tuple[float, str]] = []
+        self.cond = threading.Condition()
+        self.thread = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self.thread.start()
+
+    def _read(self, proc):
+        for line in proc.stdout:
+            with self.cond:
+                self.lines.append((time.monotonic(), line.rstrip()))
+                self.cond.notify_all()
+
+    def wait_for(self, text: str, *, timeout: float) -> float:
+        with self.cond:
+            ok = self.cond.wait_for(lambda: any(text in ln for _, ln in self.lines), timeout=timeout)
+            assert ok, f"no line containing {text!r} within {timeout} s:\n" + "\n".join(ln for _, ln in self.lines)
+            return next(t for t, ln in self.lines if text in ln)
+
+    def text(self) -> str:
+        return "\n".join(ln for _, ln in self.lines)
+
+
+def _agent_pid(run_id: str, k: int) -> int:
+    for pid in R.processes_of(run_id):
+        cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        if b"agent" in cmd and b"--id" in cmd and cmd[cmd.index(b"--id") + 1] == str(k).encode():
+            return pid
+    raise AssertionError(f"no agent {k} process for run {run_id}")
+
+
+def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test")
+    lines = _Lines(proc)
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        pid = _agent_pid("kill-test", 2)
+        t_kill = time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        t_seen = lines.wait_for("agent/2: lost", timeout=10)
+        print(f"SIGKILL → reported in {1000 * (t_seen - t_kill):.0f} ms")
+        assert t_seen - t_kill < 1.0
+        assert proc.wait(timeout=60) in (0, 1), lines.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    assert summary["ticks"] == sc.n_steps
+    assert any(e["kind"] == "lost" and e["source"] == "agent/2" for e in summary["events"])
+    # the dead agent stopped moving; the others kept going
+    late = tr.g[-50:]
+    assert np.allclose(late[:, 2], late[0, 2])
+    assert not np.allclose(late[:, 0], late[0, 0])
+    assert R.processes_of("kill-test") == []
+
+
+def test_sigterm_stops_everything_cleanly(tmp_path):
+    sc = R.scenario("se2-steering-switch", n_agents=4, duration_s=30.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "term-test")
+    lines = _Lines(proc)
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        children = [pid for pid in R.processes_of("term-test") if pid != proc.pid]
+        assert len(children) == 5  # the world and four agents
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130, lines.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert summary["failure"] == "interrupted"
+    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
+    assert R.processes_of("term-test") == []
+
+
+def test_clean_completion_leaves_no_process_behind(tmp_path):
+    sc = R.scenario("lic-se2-ring", n_agents=4, duration_s=0.5, seed=SEED)
+    proc, out = R.run(sc, tmp_path, "--run-id", "clean-test")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    _, summary = R.load(out)
+    assert set(summary["exit_codes"].values()) == {0}
+    assert R.processes_of("clean-test") == []
+    assert (out / "logs" / "world.log").exists() and (out / "logs" / "agent-3.log").exists()
+
+
+def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
+    import msgspec
+
+    from swarm.transport import LivelinessWatcher, ZenohOptions, free_tcp_endpoint, open_session
+    from swarm.wire import Cmd, Keys, Pose, State
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=6.0, seed=SEED)
+    endpoint = free_tcp_endpoint()
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fuzz-test", "--listen", endpoint)
+    lines = _Lines(proc)
+    keys = Keys("fuzz-test")
+    nan = float("nan")
+    enc = msgspec.msgpack.encode
+    bad_payloads = [b"", b"\x00\xff garbage", b"\x93\x01\x02", enc([1, 2, 3]),
+                    enc(State(v=1, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=10**6, g=(nan,) * 9, aux=(nan,) * 3,
+                              xi=(0.0,) * 3)),
+                    enc(Cmd(v=1, agent=1, tick=5, seq=10**6, xi=(nan, 0.0, 0.0), used=())),
+                    enc(Pose(v=1, agent=1, tick=5, t_s=nan, g=(1.0,) * 9)),
+                    enc(State(v=99, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=1, g=(0.0,) * 9, aux=(0.0,) * 3,
+                              xi=(0.0,) * 3))]
+    targets = [keys.pose(1), keys.state(1), keys.cmd(1), keys.world_tick, keys.control("run"), keys.events]
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
+            # like any participant, wait until the others' declarations have reached us (their tokens follow them)
+            with LivelinessWatcher(s, keys.alive_all()) as watcher:
+                watcher.wait_alive([keys.alive("world")] + [keys.alive("agent", k) for k in range(4)], timeout=20)
+            for _ in range(5):
+                for key in targets:
+                    for payload in bad_payloads:
+                        s.put(key, payload)
+        assert proc.wait(timeout=60) == 0, lines.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert set(summary["exit_codes"].values()) == {0}
+    assert summary["convergence"]["coordinated"] or summary["convergence"]["errors"]
+    rejected = summary["rejected"]
+    for who in ("world", "agent/1", "agent/2", "coordinator"):
+        assert who in rejected and sum(rejected[who].values()) > 0, (who, rejected)
+    assert any("non-finite" in k for k in rejected["agent/2"]), rejected["agent/2"]
+    assert any("outside" in k or "non-finite" in k for k in rejected["world"]), rejected["world"]
+    tr, _ = R.load(out)
+    assert np.isfinite(tr.g).all()
