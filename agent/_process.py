@@ -7,6 +7,7 @@ runs — and publishes its state to its peers and its command to the world. Noth
 
 from __future__ import annotations
 
+import heapq
 import threading
 import time
 from collections import defaultdict
@@ -19,7 +20,7 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
 from swarm.wire import Cmd, Pose, State, flat
-from topology import build_schedule
+from topology import LinkFaults, build_in_links, build_schedule, receive
 
 __all__ = ["AgentProcess", "run_agent"]
 
@@ -48,7 +49,13 @@ class AgentProcess(Node):
         self._dead: set[int] = set()
         self._seq = SequenceTracker()
         self.latencies_ms: list[float] = []
-        self.link = {j: {"delivered": 0, "used": 0, "zenoh_dropped": 0, "stale": 0} for j in self.in_neighbours}
+        self.link = {j: {"received": 0, "used": 0, "zenoh_dropped": 0, "stale": 0} for j in self.in_neighbours}
+        # The receiving ends of the in-links: schedule, scripted and live faults, channel model.
+        self.in_links = build_in_links(sc, agent_id, sources=self.in_neighbours)
+        self.faults = LinkFaults()  # live faults (`swarm fail`, …); scripted ones are in the schedule
+        self._offered: dict[int, int] = dict.fromkeys(self.in_neighbours, -1)  # j → last tick offered to its link
+        self._delayed: list[tuple[float, int, State]] = []  # realtime: (release monotonic s, seq, state) heap
+        self._radius = sc.graph.radius_m if sc.graph.kind == "range" else None
         super().__init__(sc, role="agent", index=agent_id, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
         # Lockstep must lose nothing (a lost state would stall a tick): block. Realtime prefers the freshest
@@ -84,18 +91,31 @@ class AgentProcess(Node):
         with self._cond:
             link = self.link[j]
             link["zenoh_dropped"] += self._seq.observe(j, msg.seq)
-            link["delivered"] += 1
+            link["received"] += 1
             if len(self.latencies_ms) < _LATENCY_SAMPLES:
                 self.latencies_ms.append((now - msg.stamp_ns) / 1e6)
             if self.clock == "lockstep":
                 self._states[msg.tick][j] = msg
             else:
-                prev = self._latest.get(j)
-                if prev is not None and msg.seq <= prev[0].seq:
-                    link["stale"] += 1  # out of order: never let an older state replace a newer one
+                # the channel model decides per sequence number; a delay holds the message back in wall time
+                decision = self.in_links[j].model.decide(msg.seq, t_send_s=msg.t_s)
+                if not decision.delivered:
+                    self.in_links[j].counts[f"dropped: {decision.reason}"] += 1
                 else:
-                    self._latest[j] = (msg, now)
+                    heapq.heappush(self._delayed, (time.monotonic() + decision.delay_s, msg.seq, msg))
             self._cond.notify_all()
+
+    def _release_delayed(self) -> None:
+        """Realtime: messages whose emulated delay has passed become their sender's latest state."""
+        now_s, now_ns = time.monotonic(), wall_ns()
+        while self._delayed and self._delayed[0][0] <= now_s:
+            _, _, msg = heapq.heappop(self._delayed)
+            j = msg.agent
+            prev = self._latest.get(j)
+            if prev is not None and msg.seq <= prev[0].seq:
+                self.in_links[j].counts["dropped: out of order"] += 1  # never let an older state replace a newer
+            else:
+                self._latest[j] = (msg, now_ns)
 
     def on_stop(self) -> None:
         with self._cond:
@@ -105,7 +125,8 @@ class AgentProcess(Node):
         prefix = self.keys.alive("agent", "")
         if key.startswith(prefix):
             j = self.keys.last_segment_int(key)
-            if j is not None:
+            # a scripted kill takes effect at its tick; the token's departure may overtake the last data
+            if j is not None and j not in self.schedule.scripted_kills():
                 with self._cond:
                     (self._dead.discard if alive else self._dead.add)(j)
                     self._cond.notify_all()
@@ -118,35 +139,46 @@ class AgentProcess(Node):
         self._state_pub.put(self.channels["state"].encode(msg))
         self.counters["states sent"] += 1
 
-    def _compute(self, pose: Pose, states: list[State]) -> Cmd:
-        G = self.group
-        d = G.matrix_dim
-        g_k = np.asarray(pose.g).reshape(d, d)
-        states = sorted(states, key=lambda s: s.agent)  # the reference sums in-edges in this order
-        if states:
-            g_j = np.asarray([s.g for s in states]).reshape(-1, d, d)
-            lam = G.inverse(np.broadcast_to(g_k, g_j.shape)) @ g_j
-            aux_j = np.asarray([s.aux for s in states])
-        else:
-            lam, aux_j = np.zeros((0, d, d)), np.zeros((0, self.law.aux_dim))
-        nb = Neighbourhood(1, np.zeros(len(states), dtype=np.intp), lam, aux_j)
+    def _payload(self, msg: State):
+        d, n = self.group.matrix_dim, self.group.dim
+        return (np.asarray(msg.g).reshape(d, d), np.asarray(msg.aux), np.asarray(msg.xi).reshape(n))
+
+    def _step_law(self, pose: Pose, sources: list[int], lam: np.ndarray, aux_j: np.ndarray | None) -> Cmd:
+        if aux_j is None:
+            aux_j = np.zeros((0, self.law.aux_dim))
+        nb = Neighbourhood(1, np.zeros(len(sources), dtype=np.intp), lam, aux_j)
         xi, aux_next = self.law.step(self.aux[None], nb, dt_s=self.scenario.dt_s)
         self.aux = aux_next[0]
         self.xi_prev = xi[0]
-        used = tuple(s.agent for s in states)
-        for j in used:
+        for j in sources:
             self.link[j]["used"] += 1
-        cmd = Cmd(v=1, agent=self.k, tick=pose.tick, seq=pose.tick, xi=flat(xi[0]), used=used)
-        return cmd
+        return Cmd(v=1, agent=self.k, tick=pose.tick, seq=pose.tick, xi=flat(xi[0]), used=tuple(sources))
 
-    def _expected(self, tick: int) -> set[int]:
+    def _up(self, tick: int) -> set[int]:
+        """In-neighbours whose link to k is up at `tick`: schedule (with scripted events), minus live faults."""
         edges = self.schedule.edges_at(tick, dt_s=self.scenario.dt_s)
-        return {int(j) for j, k in edges if k == self.k}
+        with self._cond:
+            self.faults.expire(tick)
+            return {int(j) for j, k in edges if k == self.k and not self.faults.is_down(int(j), self.k)}
+
+    def _receive(self, pose: Pose):
+        g_k = np.asarray(pose.g).reshape(self.group.matrix_dim, self.group.matrix_dim)
+        links = [self.in_links[j] for j in self.in_neighbours]
+        sc = self.scenario
+        return receive(self.group, links, pose.tick, g_k, dt_s=sc.dt_s, radius_m=self._radius,
+                       compensate_delay=sc.channel.compensate_delay)
 
     def run_lockstep(self) -> None:
         stall = self.scenario.runtime.stall_timeout_s
+        # Every in-neighbour's tick-t state, whatever the link does to it: the channel decides per message,
+        # in order, exactly as the reference does; only a dead neighbour is not waited for.
+        wanted = set(self.in_neighbours)
         tick = 0
         while not self.stopped.is_set():
+            killed = self.schedule.killed_at(tick)
+            if self.k in killed:
+                self._leave(tick)
+                return
             with self._cond:
                 if not self._cond.wait_for(lambda t=tick: t in self._poses or self.stopped.is_set(), timeout=stall):
                     self._stall(f"no pose for tick {tick} from the world within {stall:g} s")
@@ -155,22 +187,24 @@ class AgentProcess(Node):
                     return
                 pose = self._poses.pop(tick)
             self._publish_state(pose)
-            expected = self._expected(tick)
+            up = self._up(tick)
             with self._cond:
                 ok = self._cond.wait_for(
-                    lambda t=tick, e=expected: e - self._dead <= set(self._states[t]) or self.stopped.is_set(),
+                    lambda t=tick, x=killed: wanted - self._dead - x <= set(self._states[t]) or self.stopped.is_set(),
                     timeout=stall)
                 if self.stopped.is_set():
                     return
                 if not ok:
-                    missing = sorted(expected - self._dead - set(self._states[tick]))
+                    missing = sorted(wanted - self._dead - killed - set(self._states[tick]))
                     self._stall(f"tick {tick}: no state from agents {missing} within {stall:g} s")
                     return
                 got = self._states.pop(tick)
                 for old in [t for t in self._states if t < tick]:
                     del self._states[old]
-            states = [got[j] for j in sorted(expected) if j in got]
-            self._cmd_pub.put(self.channels["cmd"].encode(self._compute(pose, states)))
+            for j in self.in_neighbours:
+                if j in got:
+                    self.in_links[j].offer(tick, self._payload(got[j]), up=j in up)
+            self._cmd_pub.put(self.channels["cmd"].encode(self._step_law(pose, *self._receive(pose))))
             tick += 1
 
     def run_realtime(self) -> None:
@@ -180,23 +214,27 @@ class AgentProcess(Node):
         last_tick = -1
         while not self.stopped.is_set():
             with self._cond:
+                self._release_delayed()
                 if not self._poses:
                     self._cond.wait(timeout=period)
                     continue
                 pose = self._poses[max(self._poses)]
                 self._poses.clear()
                 latest = dict(self._latest)
+            if self.k in self.schedule.killed_at(pose.tick):
+                self._leave(pose.tick)
+                return
             if pose.tick == last_tick:
                 self.counters["control ticks without a new pose"] += 1
             last_tick = pose.tick
             self._publish_state(pose)
             now = wall_ns()
-            expected = self._expected(pose.tick)
-            fresh = [s for j, (s, t_rx) in latest.items()
-                     if j in expected and (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and j not in self._dead]
+            up = self._up(pose.tick)
+            fresh = [s for j, (s, t_rx) in sorted(latest.items())
+                     if j in up and (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and j not in self._dead]
             self.counters["neighbour states too old"] += sum(
-                1 for j, (_, t_rx) in latest.items() if j in expected and (now - t_rx) / 1e9 > rt.neighbour_timeout_s)
-            self._cmd_pub.put(self.channels["cmd"].encode(self._compute(pose, fresh)))
+                1 for j, (_, t_rx) in latest.items() if j in up and (now - t_rx) / 1e9 > rt.neighbour_timeout_s)
+            self._cmd_pub.put(self.channels["cmd"].encode(self._step_realtime(pose, fresh)))
             self.counters["commands sent"] += 1
             next_t += period
             delay = next_t - time.monotonic()
@@ -205,6 +243,31 @@ class AgentProcess(Node):
             else:
                 self.counters["deadline misses"] += 1
                 next_t = time.monotonic()
+
+    def _step_realtime(self, pose: Pose, states: list[State]) -> Cmd:
+        G, sc = self.group, self.scenario
+        d = G.matrix_dim
+        g_k_inv = G.inverse(np.asarray(pose.g).reshape(d, d))
+        sources, lams, auxs = [], [], []
+        for s in states:
+            g_j, aux_j, xi_j = self._payload(s)
+            age_ticks = pose.tick - s.tick
+            if sc.channel.compensate_delay and age_ticks > 0:
+                g_j = g_j @ G.exp(age_ticks * sc.dt_s * xi_j)
+            lam = g_k_inv @ g_j
+            if self._radius is not None and np.linalg.norm(G.translation(lam)) >= self._radius:
+                self.in_links[s.agent].counts["not used: out of range"] += 1
+                continue
+            sources.append(s.agent)
+            lams.append(lam)
+            auxs.append(aux_j)
+        return self._step_law(pose, sources, np.asarray(lams).reshape(-1, d, d),
+                              np.asarray(auxs) if auxs else None)
+
+    def _leave(self, tick: int) -> None:
+        """A scripted `kill`: stop at this tick as if the robot had died (its token goes, nothing more is sent)."""
+        self.event("left", f"scripted kill at tick {tick}", t_s=tick * self.scenario.dt_s)
+        self.leave()
 
     def _stall(self, why: str) -> None:
         self.counters["stalls"] += 1
@@ -219,7 +282,8 @@ class AgentProcess(Node):
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
         lat = np.asarray(self.latencies_ms)
-        self.report_counters({"links": {str(j): v for j, v in self.link.items()},
+        links = {str(j): {**v, "channel": dict(self.in_links[j].counts)} for j, v in self.link.items()}
+        self.report_counters({"links": links,
                               "latency_ms": lat.tolist()[:_LATENCY_SAMPLES]})
 
     def close(self) -> None:

@@ -160,21 +160,24 @@ class _Collector:
             xi = np.zeros((T, n, self.n_alg))
             adj = np.zeros((T, n, n), dtype=np.uint8)
             aux = np.full((T, n, self.m), np.nan)
+            alive = np.zeros((T, n), dtype=bool)
             for i, t in enumerate(ticks):
                 msg = self.ticks[t]
+                alive[i, list(msg.alive)] = True
                 g[i] = np.asarray(msg.g).reshape(n, d, d)
                 xi[i] = np.asarray(msg.xi).reshape(n, self.n_alg)
                 adj[i] = np.asarray(msg.adjacency, dtype=np.uint8).reshape(n, n)
                 for k, a in self.aux.get(t, {}).items():
                     aux[i, k] = a
-        # realtime: a tick may pass without a fresh state from every agent; carry the last one forward
+        # realtime: a tick may pass without a fresh state from a live agent; carry its last one forward
         for i in range(1, T):
-            gap = np.isnan(aux[i])
+            gap = np.isnan(aux[i]) & alive[i][:, None]
             aux[i][gap] = aux[i - 1][gap]
+        aux[~alive] = np.nan
         law = self.node.law
         return Trajectory(t=np.asarray(ticks, dtype=float) * sc.dt_s, g=g, xi=xi, aux=aux, adjacency=adj,
                           group=sc.group, law=law.name, dt_s=sc.dt_s, aux_labels=tuple(law.aux_labels),
-                          scenario_toml=sc.to_toml())
+                          scenario_toml=sc.to_toml(), alive=alive)
 
     def close(self) -> None:
         for s in self.subs:
@@ -393,9 +396,11 @@ def _link_table(sc: Scenario, col: _Collector) -> dict:
         c = counters.get(f"agent/{k}", {})
         latency += c.get("latency_ms", [])
         for j, v in sorted(c.get("links", {}).items(), key=lambda kv: int(kv[0])):
-            links.append({"src": int(j), "dst": k, "sent": sent[int(j)], "delivered": v["delivered"],
-                          "used": v["used"], "dropped_zenoh": v["zenoh_dropped"], "dropped_channel": 0,
-                          "stale": v["stale"]})
+            ch = v.get("channel", {})
+            links.append({"src": int(j), "dst": k, "sent": sent[int(j)], "received": v["received"],
+                          "used": v["used"], "dropped_zenoh": v["zenoh_dropped"],
+                          "dropped_channel": sum(c for why, c in ch.items() if why.startswith("dropped")),
+                          "channel": ch, "stale": v["stale"]})
     rejected = {src: c.get("rejected", {}) for src, c in counters.items() if c.get("rejected")}
     other = {src: c.get("counters", {}) for src, c in counters.items()}
     missing = sorted({"world", *(f"agent/{k}" for k in range(sc.n_agents))} - set(counters) -

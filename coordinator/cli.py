@@ -7,6 +7,7 @@ or rerun.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -54,6 +55,37 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     print(report.text)
     print(f"wrote {path}")
     return 0 if report.coordinated else 1
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return x
+
+
+def _cmd_topology_check(args: argparse.Namespace) -> int:
+    import json
+
+    from swarm.scenario import load_scenario
+    from topology._check import check_connectivity, format_check, schedule_adjacency
+
+    sc = load_scenario(args.scenario)
+    if args.horizon is not None and round(args.horizon / sc.dt_s) < 1:
+        print(f"swarm topology check: --horizon {args.horizon:g} is shorter than one step ({sc.dt_s:g} s)",
+              file=sys.stderr)
+        return 2
+    adjacency = schedule_adjacency(sc, horizon_s=args.horizon)
+    check = check_connectivity(adjacency, dt_s=sc.dt_s, deltas_s=args.delta, contiguous=args.contiguous)
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "graph": sc.graph.kind, **check.to_dict()}, indent=2))
+    else:
+        print(f"topology check: {sc.name} ({sc.graph.kind} graph)")
+        print(format_check(check))
+    return 0 if check.uniformly_connected else 1
 
 
 def _child_signals(node) -> None:
@@ -122,6 +154,20 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("scenario", help="a TOML file or a built-in scenario name (see `swarm scenarios`)")
     s.add_argument("--out", help="output directory (default runs/reference-<name>/)")
     s.set_defaults(func=_cmd_reference)
+
+    s = sub.add_parser("topology", help="inspect a scenario's communication schedule")
+    tsub = s.add_subparsers(dest="topology_command", required=True)
+    t = tsub.add_parser("check", help="uniform connectivity of the schedule (SPEC C.9): tightest T for each δ",
+                        description="Exit 0 if the schedule is uniformly connected over the horizon, 1 if not, "
+                                    "2 on a scenario error.")
+    t.add_argument("scenario", help="a TOML file or a built-in scenario name")
+    t.add_argument("--horizon", type=_positive_seconds, metavar="S",
+                   help="seconds of schedule to check (default: the scenario's duration_s)")
+    t.add_argument("--delta", type=_positive_seconds, nargs="+", action="extend", metavar="S",
+                   help="δ values to test, in seconds (default: dt, 0.1, 0.5, 1 and the schedule's dwell)")
+    t.add_argument("--contiguous", action="store_true", help="δ must be one unbroken stretch, not a total")
+    t.add_argument("--json", action="store_true", help="print the result as JSON")
+    t.set_defaults(func=_cmd_topology_check)
 
     from swarm.transport import ZenohOptions
 

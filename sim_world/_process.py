@@ -22,6 +22,7 @@ from swarm._node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher
 from swarm.wire import Cmd, Pose, WorldTick, flat
+from topology import build_schedule
 
 __all__ = ["WorldProcess", "run_world"]
 
@@ -41,6 +42,7 @@ class WorldProcess(Node):
         self._alive = set(range(n))
         self._joined: set[int] = set()
         self.tick = 0
+        self.schedule = build_schedule(sc)
         super().__init__(sc, role="world", index=0, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
         # Lockstep: a lost pose would stall the tick. Realtime: the next pose supersedes a dropped one.
@@ -84,8 +86,8 @@ class WorldProcess(Node):
     def on_liveliness(self, key: str, alive: bool) -> None:
         if key.startswith(self.keys.alive("agent", "")):
             k = self.keys.last_segment_int(key)
-            if k is None or not 0 <= k < self.n:
-                return
+            if k is None or not 0 <= k < self.n or k in self.schedule.scripted_kills():
+                return  # a scripted kill takes effect at its tick; the token's departure may race ahead of data
             with self._cond:
                 if alive:
                     self._alive.add(k)
@@ -121,6 +123,8 @@ class WorldProcess(Node):
         sc = self.scenario
         stall = sc.runtime.stall_timeout_s
         while self.tick < sc.n_steps and not self.stopped.is_set():
+            # a scripted `kill` removes the agent at its tick, in the world as in every agent and the reference
+            self._alive -= self.schedule.killed_at(self.tick)
             with self._cond:
                 alive = set(self._alive)
             self._publish_poses(alive)
@@ -151,6 +155,7 @@ class WorldProcess(Node):
         start = time.monotonic()
         while self.tick < sc.n_steps and not self.stopped.is_set():
             with self._cond:
+                self._alive -= self.schedule.killed_at(self.tick)
                 alive = set(self._alive)
                 latest = dict(self._latest)
             self._publish_poses(alive)

@@ -87,6 +87,12 @@ class Node:
         self._watcher.wait_alive(peers, timeout=timeout_s)
         self._tokens.append(declare_token(self.session, self.keys.alive(f"{self.role}-ready", self.index)))
 
+    def leave(self) -> None:
+        """Withdraw the liveliness tokens: to everyone else this process is gone."""
+        for tok in self._tokens:
+            tok.undeclare()
+        self._tokens.clear()
+
     def alive_keys(self) -> frozenset[str]:
         return self._watcher.alive()
 
@@ -104,9 +110,7 @@ class Node:
         self.event("counters", json.dumps(body))
 
     def close(self) -> None:
-        for tok in self._tokens:
-            tok.undeclare()
-        self._tokens.clear()
+        self.leave()
         self._watcher.close()
         self.session.close()
 

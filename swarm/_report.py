@@ -43,7 +43,8 @@ def error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
     G = sc.lie_group()
     law = sc.build_law()
     L = sc.convergence.length_scale_m
-    g, xi, aux = traj.g, traj.xi, traj.aux
+    keep = traj.survivors()  # agents that died are out of the run; the others must still coordinate
+    g, xi, aux = traj.g[:, keep], traj.xi[:, keep], traj.aux[:, keep]
     out: dict[str, np.ndarray] = {}
     ric = M.e_ric(G, xi, length_scale_m=L)
     lic = M.e_lic(G, g, xi, length_scale_m=L)
@@ -71,7 +72,8 @@ def _nanmean(x) -> float:
 def limit_geometry(sc: Scenario, traj: Trajectory) -> dict[str, float]:
     """The common motion at the end of the run, where it has a closed form (SPEC.md C.7)."""
     G = sc.lie_group()
-    g, xi = traj.g[-1], traj.xi[-1]
+    keep = traj.survivors()
+    g, xi = traj.g[-1, keep], traj.xi[-1, keep]
     if G.name == "SE2":
         fit = M.se2_circle_centres(G, g, xi)
         c = fit.centres_m

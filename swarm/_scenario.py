@@ -21,6 +21,9 @@ from swarm._lie import LieGroup, get_group
 
 __all__ = [
     "ActuationSpec",
+    "BurstSpec",
+    "ChannelSpec",
+    "EventSpec",
     "GainsSpec",
     "GraphSpec",
     "InitSpec",
@@ -62,20 +65,67 @@ Edge = tuple[int, int]  # (j, k): j sends to k, j ⇝ k
 class ScheduleSpec(_Spec):
     """How the graph changes in time. `periodic`: the edge classes are active one at a time, each for
     `dwell_s`, cyclically. Classes are given explicitly, or the base edges are split by source k mod
-    `n_classes` (the SPEC.md A.5 switching digraph)."""
+    `n_classes` (the SPEC.md A.5 switching digraph). `markov`: every base link switches on and off by itself,
+    with mean up and down times (a two-state chain per link and step, seeded)."""
 
-    kind: Literal["fixed", "periodic"] = "fixed"
+    kind: Literal["fixed", "periodic", "markov"] = "fixed"
     classes: list[list[Edge]] | None = None
     n_classes: int = 3
     dwell_s: float = 1.0
+    mean_up_s: float = 5.0
+    mean_down_s: float = 1.0
+
+
+class BurstSpec(_Spec):
+    """Gilbert–Elliott loss: a good and a bad state, entered and left with these per-message probabilities."""
+
+    p_enter: float
+    p_exit: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+
+class LinkChannelSpec(_Spec):
+    """What a directed link does to each message: loss (Bernoulli or bursty), delay with jitter, blackouts."""
+
+    loss: float = 0.0
+    burst: BurstSpec | None = None
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    delay_dist: Literal["constant", "uniform", "normal", "lognormal"] = "uniform"
+    blackouts_s: list[tuple[float, float]] = msgspec.field(default_factory=list)
+
+
+class LinkOverrideSpec(LinkChannelSpec, kw_only=True):
+    edge: Edge
+
+
+class ChannelSpec(LinkChannelSpec, kw_only=True):
+    """The default link model, per-link overrides, and whether agents compensate known delays."""
+
+    links: list[LinkOverrideSpec] = msgspec.field(default_factory=list)
+    # predict a neighbour's pose g_j·exp(d ξ_j) from its stamped pose and last applied velocity
+    compensate_delay: bool = False
+
+
+class EventSpec(_Spec):
+    """A scripted topology event at `t_s`: fail / heal a link, partition the swarm / rejoin it, kill an agent."""
+
+    t_s: float
+    action: Literal["fail", "heal", "partition", "rejoin", "kill"]
+    edge: Edge | None = None  # fail, heal (heal without edge: every failed link)
+    for_s: float | None = None  # fail, partition: heal automatically after this long
+    groups: list[list[int]] | None = None  # partition: links between different groups go down
+    agent: int | None = None  # kill
 
 
 class GraphSpec(_Spec):
-    kind: Literal["ring", "complete", "path", "star", "tree", "random", "edges", "switch"] = "ring"
+    kind: Literal["ring", "complete", "path", "star", "tree", "random", "edges", "switch", "range"] = "ring"
     directed: bool = False  # for ring/path/star/tree: one direction only (parent/predecessor ⇝ child)
     edges: list[Edge] | None = None  # kind = "edges"
     p: float = 0.3  # kind = "random": probability of each directed link
     seed: int | None = None  # kind = "random": defaults to the scenario seed
+    radius_m: float = 3.0  # kind = "range": j ⇝ k while the distance between them is below this
     schedule: ScheduleSpec = msgspec.field(default_factory=ScheduleSpec)
 
 
@@ -121,6 +171,8 @@ class Scenario(_Spec):
     init: InitSpec = msgspec.field(default_factory=InitSpec)
     convergence: ConvergenceSpec = msgspec.field(default_factory=ConvergenceSpec)
     runtime: RuntimeSpec = msgspec.field(default_factory=RuntimeSpec)
+    channel: ChannelSpec = msgspec.field(default_factory=ChannelSpec)
+    events: list[EventSpec] = msgspec.field(default_factory=list)
     record_every: int = 1
 
     # -- derived --------------------------------------------------------------------------------
@@ -242,6 +294,17 @@ def _validate(sc: Scenario) -> Scenario:
         raise ScenarioError(f"init.position_scale: must be ≥ 0, got {ini.position_scale}")
     if sc.law == "se2_circle_estimator" and sc.omega0 == 0.0:
         raise ScenarioError("omega0: the circle estimator needs a non-zero turning rate")
+    _validate_channel(sc)
+    _validate_events(sc)
+    if g.kind == "range" and G.space_dim and G.name == "SO3":
+        raise ScenarioError("graph.kind: 'range' needs positions (SE2, SE3, Rn), not SO3")
+    if g.kind == "range" and not (math.isfinite(g.radius_m) and g.radius_m > 0):
+        raise ScenarioError(f"graph.radius_m: must be positive, got {g.radius_m}")
+    if s.kind == "markov":
+        for name in ("mean_up_s", "mean_down_s"):
+            v = getattr(s, name)
+            if not (math.isfinite(v) and v >= sc.dt_s):
+                raise ScenarioError(f"graph.schedule.{name}: must be at least one step (dt_s = {sc.dt_s}), got {v}")
     for name in ("stale_after_s", "neighbour_timeout_s", "stall_timeout_s", "startup_timeout_s"):
         v = getattr(sc.runtime, name)
         if not (math.isfinite(v) and v > 0):
@@ -249,6 +312,59 @@ def _validate(sc: Scenario) -> Scenario:
     if sc.omega0 is not None and sc.law != "se2_circle_estimator":
         raise ScenarioError(f"omega0: only used by law 'se2_circle_estimator', not {sc.law!r}")
     return sc
+
+
+def _validate_link(spec: LinkChannelSpec, where: str) -> None:
+    if not 0.0 <= spec.loss <= 1.0:
+        raise ScenarioError(f"{where}.loss: a probability in [0, 1], got {spec.loss}")
+    if spec.burst is not None:
+        for name in ("p_enter", "p_exit", "loss_good", "loss_bad"):
+            v = getattr(spec.burst, name)
+            if not 0.0 <= v <= 1.0:
+                raise ScenarioError(f"{where}.burst.{name}: a probability in [0, 1], got {v}")
+        if spec.loss:
+            raise ScenarioError(f"{where}: give either `loss` (Bernoulli) or `burst` (Gilbert–Elliott), not both")
+    for name in ("delay_ms", "jitter_ms"):
+        v = getattr(spec, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ScenarioError(f"{where}.{name}: must be a finite number ≥ 0, got {v}")
+    for i, (t0, t1) in enumerate(spec.blackouts_s):
+        if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+            raise ScenarioError(f"{where}.blackouts_s[{i}]: needs t0 < t1, got [{t0}, {t1}]")
+
+
+def _validate_channel(sc: Scenario) -> None:
+    _validate_link(sc.channel, "channel")
+    for i, link in enumerate(sc.channel.links):
+        _check_edge(sc, link.edge, f"channel.links[{i}].edge")
+        _validate_link(link, f"channel.links[{i}]")
+
+
+def _check_edge(sc: Scenario, edge, where: str) -> None:
+    j, k = edge
+    if not (0 <= j < sc.n_agents and 0 <= k < sc.n_agents) or j == k:
+        raise ScenarioError(f"{where}: [{j}, {k}] must join two distinct agents in 0..{sc.n_agents - 1}")
+
+
+def _validate_events(sc: Scenario) -> None:
+    for i, ev in enumerate(sc.events):
+        where = f"events[{i}]"
+        if not (math.isfinite(ev.t_s) and ev.t_s >= 0):
+            raise ScenarioError(f"{where}.t_s: must be ≥ 0, got {ev.t_s}")
+        if ev.for_s is not None and not (math.isfinite(ev.for_s) and ev.for_s > 0):
+            raise ScenarioError(f"{where}.for_s: must be positive, got {ev.for_s}")
+        if ev.action == "fail" and ev.edge is None:
+            raise ScenarioError(f"{where}.edge: `fail` needs the link [j, k]")
+        if ev.edge is not None:
+            _check_edge(sc, ev.edge, f"{where}.edge")
+        if ev.action == "partition":
+            if not ev.groups or len(ev.groups) < 2:
+                raise ScenarioError(f"{where}.groups: `partition` needs at least two groups of agents")
+            members = [a for grp in ev.groups for a in grp]
+            if len(set(members)) != len(members) or not all(0 <= a < sc.n_agents for a in members):
+                raise ScenarioError(f"{where}.groups: each agent in 0..{sc.n_agents - 1} at most once")
+        if ev.action == "kill" and (ev.agent is None or not 0 <= ev.agent < sc.n_agents):
+            raise ScenarioError(f"{where}.agent: `kill` needs an agent in 0..{sc.n_agents - 1}")
 
 
 def _check_aux_in_C(sc: Scenario, law: Law, aux: np.ndarray) -> None:
@@ -277,7 +393,7 @@ def decode_scenario(data: bytes | str, *, source: str = "<scenario>") -> Scenari
 
 _STRUCT_AT = {"": Scenario, "gains": GainsSpec, "actuation": ActuationSpec, "graph": GraphSpec,
               "graph.schedule": ScheduleSpec, "init": InitSpec, "convergence": ConvergenceSpec,
-              "runtime": RuntimeSpec}
+              "runtime": RuntimeSpec, "channel": ChannelSpec, "channel.burst": BurstSpec}
 
 
 def _field_error(msg: str) -> str:
@@ -346,6 +462,8 @@ def _toml_value(v) -> str:
         return repr(v)
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # inline table: events and per-link overrides are lists of tables
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 

@@ -2,7 +2,9 @@
 
 `trajectory.npz` holds t (T,), g (T, N, d, d), xi (T, N, n) — the applied left velocities over
 [t_i, t_i + dt) — aux (T, N, m), and adjacency (T, N, N) with a[k, j] = 1 when j's information reached k at
-that step; plus metadata: group, law, dt_s, aux_labels and the scenario as TOML text.
+that step; `alive` (T, N), whether the agent was part of the run at that step (a dead agent neither moves
+nor updates, and its aux is NaN: nobody heard it); plus metadata: group, law, dt_s, aux_labels and the
+scenario as TOML text.
 """
 
 from __future__ import annotations
@@ -29,8 +31,11 @@ class Trajectory:
     dt_s: float
     aux_labels: tuple[str, ...] = ()
     scenario_toml: str = ""
+    alive: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if self.alive is None:
+            object.__setattr__(self, "alive", np.ones(self.g.shape[:2], dtype=bool))
         T = len(self.t)
         for name in _ARRAYS[1:]:
             if len(getattr(self, name)) != T:
@@ -40,13 +45,18 @@ class Trajectory:
     def n_agents(self) -> int:
         return self.g.shape[1]
 
+    def survivors(self) -> np.ndarray:
+        """Indices of the agents still in the run at the end: the ones whose coordination is judged."""
+        return np.flatnonzero(self.alive[-1]) if len(self.t) else np.arange(self.n_agents)
+
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
             path, t=self.t, g=self.g, xi=self.xi, aux=self.aux, adjacency=self.adjacency.astype(np.uint8),
             group=np.array(self.group), law=np.array(self.law), dt_s=np.array(self.dt_s),
-            aux_labels=np.array(self.aux_labels, dtype=str), scenario=np.array(self.scenario_toml))
+            aux_labels=np.array(self.aux_labels, dtype=str), scenario=np.array(self.scenario_toml),
+            alive=np.asarray(self.alive, dtype=bool))
         return path
 
     @classmethod
@@ -58,4 +68,5 @@ class Trajectory:
             return cls(t=z["t"], g=z["g"], xi=z["xi"], aux=z["aux"], adjacency=z["adjacency"],
                        group=str(z["group"]), law=str(z["law"]), dt_s=float(z["dt_s"]),
                        aux_labels=tuple(str(s) for s in z["aux_labels"]) if "aux_labels" in z.files else (),
-                       scenario_toml=str(z["scenario"]) if "scenario" in z.files else "")
+                       scenario_toml=str(z["scenario"]) if "scenario" in z.files else "",
+                       alive=z["alive"] if "alive" in z.files else None)

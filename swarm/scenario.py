@@ -2,10 +2,15 @@
 
 from swarm._scenario import (
     ActuationSpec,
+    BurstSpec,
+    ChannelSpec,
     ConvergenceSpec,
+    EventSpec,
     GainsSpec,
     GraphSpec,
     InitSpec,
+    LinkChannelSpec,
+    LinkOverrideSpec,
     RuntimeSpec,
     Scenario,
     ScenarioError,
@@ -18,10 +23,15 @@ from swarm._scenario import (
 
 __all__ = [
     "ActuationSpec",
+    "BurstSpec",
+    "ChannelSpec",
     "ConvergenceSpec",
+    "EventSpec",
     "GainsSpec",
     "GraphSpec",
     "InitSpec",
+    "LinkChannelSpec",
+    "LinkOverrideSpec",
     "RuntimeSpec",
     "Scenario",
     "ScenarioError",

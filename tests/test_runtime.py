@@ -36,9 +36,12 @@ def assert_matches_reference(sc, out):
     ref = run_reference(sc)
     assert summary["ticks"] == sc.n_steps
     for name in ("g", "xi", "aux"):
-        err = np.max(np.abs(getattr(tr, name) - getattr(ref, name)))
+        live, want = getattr(tr, name), getattr(ref, name)
+        np.testing.assert_array_equal(np.isnan(live), np.isnan(want))  # NaN: the aux of an agent that died
+        err = np.nanmax(np.abs(live - want))
         assert err <= 1e-9, f"{name}: lockstep differs from the reference by {err:.3g}"
     np.testing.assert_array_equal(tr.adjacency, ref.adjacency)
+    np.testing.assert_array_equal(tr.alive, ref.alive)
     np.testing.assert_allclose(tr.t, ref.t, atol=1e-12)
     return tr, summary
 
@@ -52,8 +55,40 @@ def test_lockstep_equals_reference(law, graph, tmp_path):
     _, summary = assert_matches_reference(sc, out)
     assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
     links = summary["links"]
-    assert links and all(link["dropped_zenoh"] == 0 and link["delivered"] == link["sent"] for link in links)
+    assert links and all(link["dropped_zenoh"] == 0 and link["received"] == link["sent"] for link in links)
     assert summary["counters_missing"] == []
+
+
+CHANNELS = {
+    "bursty-loss-delay-jitter": {"channel": {"burst": {"p_enter": 0.1, "p_exit": 0.3}, "delay_ms": 20.0,
+                                             "jitter_ms": 10.0}},
+    "bernoulli-lognormal-compensated": {"channel": {"loss": 0.3, "delay_ms": 30.0, "jitter_ms": 15.0,
+                                                    "delay_dist": "lognormal", "compensate_delay": True}},
+    "markov-links-scripted-faults": {
+        "graph": {"kind": "ring", "schedule": {"kind": "markov", "mean_up_s": 0.3, "mean_down_s": 0.1}},
+        "events": [{"t_s": 0.2, "action": "fail", "edge": [0, 1], "for_s": 0.3},
+                   {"t_s": 0.5, "action": "partition", "groups": [[0, 1, 2], [3, 4, 5]], "for_s": 0.2},
+                   {"t_s": 0.4, "action": "kill", "agent": 4}],
+        "channel": {"blackouts_s": [[0.6, 0.7]], "loss": 0.1}},
+}
+
+
+@pytest.mark.parametrize("channel", sorted(CHANNELS))
+@pytest.mark.parametrize("law", ["tc_general", "se2_steering", "lic"])
+def test_lockstep_equals_reference_under_loss_delay_and_faults(law, channel, tmp_path):
+    """The same seeded drop/delay decisions in the agents as in the reference (issue: channel models)."""
+    import msgspec
+
+    from swarm.scenario import Scenario
+
+    sc = R.scenario(LAW_SCENARIOS[law], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    raw = msgspec.to_builtins(sc) | CHANNELS[channel]
+    sc = msgspec.convert(raw, Scenario)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    tr, summary = assert_matches_reference(sc, out)
+    dropped = sum(link["dropped_channel"] for link in summary["links"])
+    assert dropped > 0 and tr.adjacency.sum() > 0
 
 
 def test_lockstep_equals_reference_through_a_router(tmp_path):

@@ -1,5 +1,6 @@
 """Communication graphs and their schedules (pure, seeded)."""
 
+from topology._channel import Decision, LinkModel, LinkParams
 from topology._graphs import (
     binary_tree,
     complete,
@@ -11,18 +12,40 @@ from topology._graphs import (
     symmetrise,
     to_adjacency,
 )
-from topology._schedule import FixedSchedule, PeriodicSchedule, Schedule, base_edges, build_schedule
+from topology._link import InLink, build_in_links, channel_seed, link_params, needs_channel, receive
+from topology._schedule import (
+    FixedSchedule,
+    LinkFaults,
+    MarkovSchedule,
+    PeriodicSchedule,
+    Schedule,
+    ScriptedSchedule,
+    base_edges,
+    build_schedule,
+)
 
 __all__ = [
+    "Decision",
     "FixedSchedule",
+    "InLink",
+    "LinkFaults",
+    "LinkModel",
+    "LinkParams",
+    "MarkovSchedule",
     "PeriodicSchedule",
     "Schedule",
+    "ScriptedSchedule",
     "base_edges",
     "binary_tree",
+    "build_in_links",
     "build_schedule",
+    "channel_seed",
     "complete",
+    "link_params",
+    "needs_channel",
     "path",
     "random_directed",
+    "receive",
     "ring",
     "star",
     "switch_base",

@@ -1,0 +1,135 @@
+"""The receiving end of one directed link j ⇝ k: schedule, faults and channel model applied to every message
+that really arrived. Shared by the reference swarm and the agent processes, so both decide alike.
+
+Lockstep / reference semantics: j's tick-t' message enters the link if the link is up at t' (schedule,
+scripted or live faults); the channel model then drops it or delays it to arrival tick
+t' + ⌈delay/dt⌉; at tick t the receiver uses the newest message that has arrived and is newer than the last
+one it used — once — and discards older ones that arrive late (out of order). A tick with no new arrival
+has a_kj = 0.
+
+Realtime semantics: the same decision per sequence number; a delivered message is released after its delay
+in wall time and then held as j's latest state while fresh.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+from topology._channel import LinkModel, LinkParams
+
+__all__ = ["InLink", "build_in_links", "channel_seed", "link_params", "needs_channel", "receive"]
+
+
+def link_params(spec) -> LinkParams:
+    """LinkParams from a scenario's LinkChannelSpec (or any object with the same fields)."""
+    burst = None
+    if spec.burst is not None:
+        b = spec.burst
+        burst = (float(b.p_enter), float(b.p_exit), float(b.loss_good), float(b.loss_bad))
+    return LinkParams(loss=float(spec.loss), burst=burst, delay_ms=float(spec.delay_ms),
+                      jitter_ms=float(spec.jitter_ms), delay_dist=str(spec.delay_dist),
+                      blackouts_s=tuple((float(a), float(b)) for a, b in spec.blackouts_s))
+
+
+@dataclass
+class InLink:
+    model: LinkModel
+    dt_s: float
+    counts: Counter = field(default_factory=Counter)
+    _in_flight: list[tuple[int, int, Any]] = field(default_factory=list)  # (arrival tick, sent tick, payload)
+    _last_used_tick: int = -1
+
+    @property
+    def src(self) -> int:
+        return self.model.src
+
+    def offer(self, sent_tick: int, payload: Any, *, up: bool) -> None:
+        """j's tick-`sent_tick` message has arrived over zenoh; the link decides what becomes of it."""
+        self.counts["arrived"] += 1
+        decision = self.model.decide(sent_tick, t_send_s=sent_tick * self.dt_s)  # drawn even when down: aligned
+        if not up:
+            self.counts["dropped: link down"] += 1
+            return
+        if not decision.delivered:
+            self.counts[f"dropped: {decision.reason}"] += 1
+            return
+        arrival = sent_tick + max(0, math.ceil(decision.delay_s / self.dt_s - 1e-9))
+        self._in_flight.append((arrival, sent_tick, payload))
+
+    def take(self, tick: int) -> tuple[int, Any] | None:
+        """(sent tick, payload) of the newest message arrived by `tick` and not yet superseded, or None."""
+        ready = [m for m in self._in_flight if m[0] <= tick]
+        if not ready:
+            return None
+        self._in_flight = [m for m in self._in_flight if m[0] > tick]
+        best = max(ready, key=lambda m: m[1])
+        self.counts["superseded"] += sum(1 for m in ready if m is not best and m[1] > self._last_used_tick)
+        if best[1] <= self._last_used_tick:
+            self.counts["dropped: out of order"] += len(ready)
+            return None
+        self.counts["dropped: out of order"] += sum(1 for m in ready if m[1] <= self._last_used_tick)
+        self._last_used_tick = best[1]
+        self.counts["delivered"] += 1
+        return best[1], best[2]
+
+    def set_params(self, params: LinkParams) -> None:
+        """Live `swarm link`: new impairments from the next message on; the burst chain keeps its place."""
+        self.model.params = params
+
+
+def build_in_links(sc, k: int, *, sources=None) -> dict[int, InLink]:
+    """The receiving ends at agent k of every link j ⇝ k of the schedule's union (scenario channel model)."""
+    from topology._schedule import build_schedule  # local: _schedule imports this module's siblings
+
+    seed = channel_seed(sc)
+    if sources is None:
+        sources = sorted({int(j) for j, kk in build_schedule(sc).union() if kk == k})
+    overrides = {tuple(link.edge): link for link in sc.channel.links}
+    return {j: InLink(LinkModel(link_params(overrides.get((j, k), sc.channel)), seed, j, k), sc.dt_s)
+            for j in sources}
+
+
+def channel_seed(sc) -> int:
+    import numpy as np
+
+    return int(np.random.SeedSequence([sc.seed, 3]).generate_state(1, dtype=np.uint64)[0])
+
+
+def needs_channel(sc) -> bool:
+    """False when every message arrives at once, unchanged: the reference can take its vectorised path."""
+    ch = sc.channel
+    return (not link_params(ch).perfect or any(not link_params(link).perfect for link in ch.links)
+            or ch.compensate_delay or sc.graph.kind == "range")
+
+
+def receive(group, links: list[InLink], tick: int, g_k, *, dt_s: float, radius_m: float | None,
+            compensate_delay: bool):
+    """What agent k's law gets at `tick`: (sources, λ_jk (K, d, d), aux_j (K, m)), in increasing j.
+
+    `links` must be sorted by source. λ_jk = g_k⁻¹ g_j from j's (possibly delayed) pose; with delay
+    compensation the pose is first predicted as g_j·exp(age·ξ_j) with j's last applied velocity."""
+    import numpy as np
+
+    sources, lams, auxs = [], [], []
+    g_k_inv = group.inverse(g_k)
+    for link in links:
+        got = link.take(tick)
+        if got is None:
+            continue
+        sent_tick, (g_j, aux_j, xi_j) = got
+        if compensate_delay and sent_tick < tick:
+            g_j = g_j @ group.exp((tick - sent_tick) * dt_s * np.asarray(xi_j))
+        lam = g_k_inv @ g_j
+        if radius_m is not None and np.linalg.norm(group.translation(lam)) >= radius_m:
+            link.counts["not used: out of range"] += 1
+            continue
+        link.counts["used"] += 1
+        sources.append(link.src)
+        lams.append(lam)
+        auxs.append(np.asarray(aux_j, dtype=float))
+    d = group.matrix_dim
+    lam_arr = np.asarray(lams).reshape(-1, d, d)
+    return sources, lam_arr, (np.asarray(auxs) if auxs else None)
