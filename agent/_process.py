@@ -11,6 +11,7 @@ import heapq
 import threading
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
 import zenoh
@@ -66,6 +67,8 @@ class AgentProcess(Node):
                                           express=realtime)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
         self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_neighbours]
+        self._subs.append(self.session.declare_subscriber(self.keys.control("fault"), self._on_fault))
+        self._tick = 0  # the tick being computed: live faults apply from here
         self._seq_out = 0
 
     # -- zenoh callbacks (zenoh threads: store and notify, nothing more) ----------------------------
@@ -104,6 +107,41 @@ class AgentProcess(Node):
                 else:
                     heapq.heappush(self._delayed, (time.monotonic() + decision.delay_s, msg.seq, msg))
             self._cond.notify_all()
+
+    def _on_fault(self, sample: zenoh.Sample) -> None:
+        msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        k, dt = self.k, self.scenario.dt_s
+        with self._cond:
+            # The tick in progress may already have read the link states: the fault is certain from the next one.
+            tick = self._tick + 1
+            until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
+            text = ""
+            if msg.action == "fail" and msg.edge[1] == k:
+                self.faults.fail(msg.edge, until_step=until)
+                text = f"link {msg.edge[0]}→{k} failed" + (f" for {msg.for_s:g} s" if msg.for_s else "")
+            elif msg.action == "heal" and (msg.edge is None or msg.edge[1] == k):
+                before = set(self.faults.failed)
+                self.faults.heal(msg.edge)
+                if before - set(self.faults.failed):
+                    text = "healed " + ", ".join(f"{j}→{kk}" for j, kk in sorted(before - set(self.faults.failed)))
+            elif msg.action == "partition" and any(k in grp for grp in msg.groups):
+                self.faults.split(msg.groups, until_step=until)
+                text = "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
+            elif msg.action == "rejoin" and self.faults.partition is not None:
+                self.faults.rejoin()
+                text = "rejoined"
+            elif msg.action == "link" and msg.edge[1] == k and msg.edge[0] in self.in_links:
+                link = self.in_links[msg.edge[0]]
+                p = link.model.params
+                link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
+                                        delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
+                                        jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
+                q = link.model.params
+                text = f"link {msg.edge[0]}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms"
+        if text:
+            self.event("fault", f"{text} from tick {tick}", t_s=tick * dt)
 
     def _release_delayed(self) -> None:
         """Realtime: messages whose emulated delay has passed become their sender's latest state."""
@@ -186,6 +224,7 @@ class AgentProcess(Node):
                 if self.stopped.is_set():
                     return
                 pose = self._poses.pop(tick)
+                self._tick = tick
             self._publish_state(pose)
             up = self._up(tick)
             with self._cond:
@@ -221,6 +260,7 @@ class AgentProcess(Node):
                 pose = self._poses[max(self._poses)]
                 self._poses.clear()
                 latest = dict(self._latest)
+                self._tick = pose.tick
             if self.k in self.schedule.killed_at(pose.tick):
                 self._leave(pose.tick)
                 return

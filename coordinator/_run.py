@@ -58,6 +58,8 @@ class _Collector:
         self.lock = threading.Lock()
         self.ticks: dict[int, object] = {}
         self.aux: dict[int, dict[int, tuple]] = defaultdict(dict)
+        # tick → agent → in-neighbours whose state went into the command the agent computed at that tick
+        self.used: dict[int, dict[int, tuple[int, ...]]] = defaultdict(dict)
         self.events: list[dict] = []
         self.counters: dict[str, dict] = {}
         self.done = threading.Event()
@@ -70,6 +72,7 @@ class _Collector:
         self.subs = [
             s.declare_subscriber(node.keys.world_tick, self._on_tick),
             s.declare_subscriber(node.keys.state("*"), self._on_state),
+            s.declare_subscriber(node.keys.cmd("*"), self._on_cmd),
             s.declare_subscriber(node.keys.events, self._on_event),
         ]
 
@@ -90,6 +93,14 @@ class _Collector:
         with self.lock:
             self.aux[msg.tick][msg.agent] = msg.aux
             self.n_messages += 1
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        msg = self.node.channels["cmd"].decode(sample.payload.to_bytes(), key=key)
+        if msg is None or key != self.node.keys.cmd(msg.agent):
+            return
+        with self.lock:
+            self.used[msg.tick][msg.agent] = msg.used
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         msg = self.node.channels["event"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -166,7 +177,10 @@ class _Collector:
                 alive[i, list(msg.alive)] = True
                 g[i] = np.asarray(msg.g).reshape(n, d, d)
                 xi[i] = np.asarray(msg.xi).reshape(n, self.n_alg)
-                adj[i] = np.asarray(msg.adjacency, dtype=np.uint8).reshape(n, n)
+                # the delivered adjacency in the agents' own ticks: exact also in realtime, where the world
+                # applies a command one or a few physics ticks after it was computed
+                for k, js in self.used.get(t, {}).items():
+                    adj[i, k, list(js)] = 1
                 for k, a in self.aux.get(t, {}).items():
                     aux[i, k] = a
         # realtime: a tick may pass without a fresh state from a live agent; carry its last one forward
@@ -266,8 +280,30 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
     exit_code = EXIT_OK
     failure = ""
+    def on_fault(query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        msg = node.channels["fault"].decode(payload, key=str(query.key_expr))
+        if msg is None:
+            why = ", ".join(sorted({r for (_, r) in node.channels["fault"].rejected}))
+            query.reply(node.keys.control("fault"), f"error: rejected ({why})".encode())
+            return
+        text = _describe_fault(msg)
+        if msg.action == "kill":
+            proc = procs.get(f"agent-{msg.agent}")
+            if proc is None or proc.poll() is not None:
+                query.reply(node.keys.control("fault"), f"error: agent {msg.agent} is not running here".encode())
+                return
+            proc.send_signal(signal.SIGKILL)
+        else:
+            node.session.put(node.keys.control("fault"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        collector.record("coordinator", "fault", text, t_s=collector.latest_t())
+        query.reply(node.keys.control("fault"), f"ok: {text} (t = {collector.latest_t() or 0.0:.2f} s)".encode())
+
+    fault_queryable = node.session.declare_queryable(node.keys.control("fault"), on_fault)
     try:
         node.announce(peers=[], timeout_s=1.0)
+        (out / "run.json").write_text(json.dumps({"run_id": run_id, "endpoint": seed_endpoint, "topology": topology,
+                                                  "coordinator_pid": os.getpid()}))
         env = {**os.environ, **(extra_env or {})}
         base = [sys.executable, "-m", "coordinator.cli"]
         common = [str(scenario_path), "--run-id", run_id, "--clock", clock, *child_z]
@@ -342,6 +378,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
                 break
             time.sleep(0.05)
         codes = _stop_children(procs)
+        fault_queryable.undeclare()
         collector.close()
         node.close()
         for log in logs:
@@ -378,6 +415,24 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         exit_code = EXIT_NOT_COORDINATED
     print(f"run {run_id}: {len(collector.ticks)}/{sc.n_steps} ticks in {wall_s:.1f} s; wrote {out}")
     return RunResult(run_id, out, exit_code, coordinated, summary)
+
+
+def _describe_fault(f) -> str:
+    edge = f"{f.edge[0]}→{f.edge[1]}" if f.edge else "every link"
+    for_s = f" for {f.for_s:g} s" if f.for_s else ""
+    if f.action == "fail":
+        return f"fail {edge}{for_s}"
+    if f.action == "heal":
+        return f"heal {edge}"
+    if f.action == "partition":
+        return "partition " + " / ".join(",".join(map(str, g)) for g in f.groups) + for_s
+    if f.action == "rejoin":
+        return "rejoin"
+    if f.action == "link":
+        parts = [f"loss {f.loss:g}" if f.loss is not None else "", f"delay {f.delay_ms:g} ms" if f.delay_ms is not None
+                 else "", f"jitter {f.jitter_ms:g} ms" if f.jitter_ms is not None else ""]
+        return f"link {edge}: " + ", ".join(p for p in parts if p)
+    return f"kill agent {f.agent}"
 
 
 def _json_default(x):

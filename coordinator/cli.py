@@ -140,6 +140,34 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _cmd_fault(args: argparse.Namespace) -> int:
+    from coordinator._faults import parse_duration_s, parse_edge, parse_groups, send_fault
+    from swarm.wire import Fault
+
+    try:
+        edge = parse_edge(args.edge) if getattr(args, "edge", None) else None
+        for_s = parse_duration_s(args.for_) if getattr(args, "for_", None) else None
+        kw: dict = {}
+        if args.command == "partition":
+            kw["groups"] = parse_groups(args.groups)
+        if args.command == "kill":
+            kw["agent"] = args.agent
+        if args.command == "link":
+            kw |= {"loss": args.loss, "delay_ms": None if args.delay is None else 1e3 * parse_duration_s(args.delay),
+                   "jitter_ms": None if args.jitter is None else 1e3 * parse_duration_s(args.jitter)}
+    except ValueError as exc:
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return 2
+    fault = Fault(v=1, action=args.command, edge=edge, for_s=for_s, **kw)
+    try:
+        ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run)
+    except (LookupError, TimeoutError) as exc:
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return 3
+    print(ack)
+    return 0 if ack.startswith("ok") else 2
+
+
 DEFAULT_SCENARIO = "se2-steering-switch"
 
 
@@ -183,6 +211,34 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="the coordinator's zenoh endpoint that children (and remote agents) connect to "
                         "(default: a free tcp port on 127.0.0.1)")
     s.set_defaults(func=_cmd_run)
+
+    faults = {
+        "fail": "take a link down: swarm fail J-K [--for 5s]",
+        "heal": "bring a failed link back (all of them without J-K)",
+        "partition": "cut the swarm into groups: swarm partition 0,1,2 / 3,4,5 [--for 5s]",
+        "rejoin": "undo a partition",
+        "link": "change a link's impairments: swarm link J-K --loss 0.3 --delay 40ms --jitter 10ms",
+        "kill": "SIGKILL an agent process: swarm kill K",
+    }
+    for name, text in faults.items():
+        s = sub.add_parser(name, help=text, description=text)
+        if name in ("fail", "link"):
+            s.add_argument("edge", metavar="J-K")
+        if name == "heal":
+            s.add_argument("edge", metavar="J-K", nargs="?")
+        if name == "partition":
+            s.add_argument("groups", nargs="+", metavar="GROUPS")
+        if name == "kill":
+            s.add_argument("agent", type=int, metavar="K")
+        if name in ("fail", "partition"):
+            s.add_argument("--for", dest="for_", metavar="DURATION", help="heal automatically after, e.g. 5s")
+        if name == "link":
+            s.add_argument("--loss", type=float)
+            s.add_argument("--delay", metavar="DURATION")
+            s.add_argument("--jitter", metavar="DURATION")
+        s.add_argument("--run", help="run id (default: the most recent running swarm under runs/)")
+        s.add_argument("-e", "--connect", metavar="ENDPOINT", help="the run's zenoh endpoint (with --run)")
+        s.set_defaults(func=_cmd_fault)
 
     for name, func, text in (("world", _cmd_world, "the world process (spawned by `swarm run`)"),
                              ("agent", _cmd_agent, "one agent process (spawned by `swarm run`)")):

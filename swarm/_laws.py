@@ -24,6 +24,7 @@ the body frame without transport ((L0), (4B:cons)) take the plain Euler step; (L
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -121,10 +122,15 @@ class Neighbourhood:
     lam: np.ndarray
     aux: np.ndarray
     weight: np.ndarray = field(default=None)  # type: ignore[assignment]
+    # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
+    _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.weight is None:
             object.__setattr__(self, "weight", np.ones(len(self.dst)))
+            object.__setattr__(self, "_unit_weight", True)
+        else:
+            object.__setattr__(self, "_unit_weight", bool(np.all(self.weight == 1.0)))
 
     @classmethod
     def empty(cls, n_agents: int, group: type[LieGroup], aux_dim: int) -> Neighbourhood:
@@ -136,14 +142,23 @@ class Neighbourhood:
 
     def sum(self, per_edge: np.ndarray) -> np.ndarray:
         """Σ_j a_kj x_jk for every receiving agent k."""
-        return segment_sum(per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1))), self.dst,
-                           self.n_agents)
+        if not self._unit_weight:
+            per_edge = per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1)))
+        return segment_sum(per_edge, self.dst, self.n_agents)
 
 
 def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
-    out = np.zeros((n, *values.shape[1:]))
-    np.add.at(out, index, values)
-    return out
+    """out[i] = Σ_{e: index[e] = i} values[e], each sum taken in increasing e.
+
+    One bincount per component: np.add.at is ~10× slower, and bincount adds in edge order as add.at does, so an
+    agent summing its own in-edges (N = 1) and the reference summing all of them round identically."""
+    values = np.asarray(values, dtype=float)
+    index = np.asarray(index, dtype=np.intp)
+    cols = values.reshape(len(values), math.prod(values.shape[1:]))
+    out = np.empty((cols.shape[1], n))
+    for c in range(cols.shape[1]):
+        out[c] = np.bincount(index, weights=cols[:, c], minlength=n)
+    return np.ascontiguousarray(out.T).reshape(n, *values.shape[1:])
 
 
 def _vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -214,10 +229,18 @@ class Law:
     # -- shared ---------------------------------------------------------------------------------
     def step(self, aux: np.ndarray, nb: Neighbourhood, *, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """One tick: the applied left velocity ξ_k and the next auxiliary state (module docstring)."""
+        xi, nxt, _ = self.step_with_increment(aux, nb, dt_s=dt_s)
+        return xi, nxt
+
+    def step_with_increment(self, aux: np.ndarray, nb: Neighbourhood, *,
+                            dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`step`, plus the body increment h_k = exp(dt ξ_k) it transported aux by, so that a caller who also
+        integrates the world (the reference swarm) need not take the exponential a second time."""
         xi = self.control(aux, nb)
         cons = self.consensus(aux, nb)
         nxt = aux + (dt_s * self.gains.k_c) * cons
-        return xi, self.transport(nxt, self.group.exp(dt_s * xi))
+        h = self.group.exp(dt_s * xi)
+        return xi, self.transport(nxt, h), h
 
     def _cons_algebra(self, aux, nb):
         G = self.group

@@ -10,6 +10,7 @@ identity ``x1·<x2, x3> + [x1, x2]·x3 = 0``.
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import numpy as np
@@ -38,25 +39,121 @@ def _unskew(m: np.ndarray) -> np.ndarray:
     return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], axis=-1)
 
 
+def _mv(M: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.einsum("...ij,...j->...i", M, x)
+
+
+# ---- component-major arithmetic -------------------------------------------------------------------------------
+# A stack of (4, 4) poses or (6,) vectors has tiny trailing axes: numpy's matmul pays ~100 ns of set-up per
+# matrix, and any op broadcasting over a 3-long inner axis runs its inner loop 3 elements at a time. The hot
+# operations therefore take each entry out once as a contiguous array over the batch and work entry by entry,
+# one pass over contiguous memory per product (~10× faster at N = 10,000). Sums are written out in increasing
+# index, the order a matrix product takes them.
+#
+# Poses they return are stored component-major: a (d·d, *batch) buffer seen through a (*batch, d, d) view. To
+# numpy code that is an ordinary array (indexing, arithmetic, ravel and tolist give the same values); to the next
+# hot operation its entries are already contiguous, so a pose built by exp and consumed by Ad_inv_apply or by
+# the world's integration is never transposed.
+
+
+def entries(a: np.ndarray, n_trailing: int = 1) -> np.ndarray:
+    """Component-major entries: `entries(x)[i]` is x[..., i]; `entries(g, 2)[i * d + j]` is g[..., i, j].
+
+    No copy when `a` is a component-major pose (`pose_buffer`); one transposing copy otherwise."""
+    a = np.asarray(a, dtype=float)
+    lead = a.shape[: a.ndim - n_trailing]
+    return np.ascontiguousarray(np.moveaxis(a.reshape(*lead, math.prod(a.shape[a.ndim - n_trailing :])), -1, 0))
+
+
+def pose_buffer(lead: tuple[int, ...], d: int) -> tuple[np.ndarray, np.ndarray]:
+    """A component-major buffer (d·d, *lead) and its (*lead, d, d) view: write entry (i, j) to buf[i * d + j]
+    (as `out=buf[i * d + j, ...]`, which stays a view when lead is ())."""
+    buf = np.empty((d * d, *lead))
+    return buf, np.moveaxis(buf.reshape(d, d, *lead), (0, 1), (-2, -1))
+
+
+def sum_products(terms, out: np.ndarray | None = None) -> np.ndarray:
+    """Σ a·b over (a, b) in `terms`, summed in order; into `out` when given (one allocation per term saved)."""
+    (a0, b0), *rest = terms
+    out = np.multiply(a0, b0, out=out)
+    for a, b in rest:
+        out += a * b
+    return out
+
+
+def _assemble(comps, lead: tuple[int, ...]) -> np.ndarray:
+    out = np.empty((*lead, len(comps)))
+    for i, c in enumerate(comps):
+        out[..., i] = c
+    return out
+
+
+def _cross(a, b) -> tuple:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _rot_mv(e: np.ndarray, x, d: int) -> tuple:
+    """R x for the rotation block of entries `e` of (d, d) matrices."""
+    return tuple(e[i * d] * x[0] + e[i * d + 1] * x[1] + e[i * d + 2] * x[2] for i in range(3))
+
+
+def _rot_mtv(e: np.ndarray, x, d: int) -> tuple:
+    """Rᵀ x for the rotation block of entries `e` of (d, d) matrices."""
+    return tuple(e[i] * x[0] + e[d + i] * x[1] + e[2 * d + i] * x[2] for i in range(3))
+
+
+def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
+    """λ = g_k⁻¹ g_j = [[R_kᵀ R_j, R_kᵀ (r_j − r_k)], [0, 1]] from entries of (s+1, s+1) homogeneous poses."""
+    d = s + 1
+    lead = np.broadcast_shapes(k.shape[1:], j.shape[1:])
+    buf, out = pose_buffer(lead, d)
+    dr = [j[m * d + s] - k[m * d + s] for m in range(s)]
+    for a in range(s):
+        for b in range(s):
+            sum_products([(k[m * d + a], j[m * d + b]) for m in range(s)], out=buf[a * d + b, ...])
+        sum_products([(k[m * d + a], dr[m]) for m in range(s)], out=buf[a * d + s, ...])
+    buf[s * d : s * d + s] = 0.0
+    buf[d * d - 1] = 1.0
+    return out
+
+
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
     small = theta < _SMALL
     t = np.where(small, 1.0, theta)
     t2 = theta * theta
-    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(t) / t)
+    sin_t = np.sin(t)
+    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, sin_t / t)
     # 1 − cos t = 2 sin²(t/2): the direct difference loses digits just above _SMALL (a jump at the switch).
     b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / (t * t))
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - np.sin(t)) / (t * t * t))
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - sin_t) / (t * t * t))
     return a, b, c
+
+
+def _rodrigues_into(buf: np.ndarray, d: int, w, theta2: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+    """Entries of I + a K + b K² (K = [w]×) into a pose buffer of (d, d) matrices, through K² = w wᵀ − θ² I."""
+    aw = [a * wi for wi in w]
+    bw = [b * wi for wi in w]
+    diag = 1.0 - b * theta2
+    for i in range(3):
+        np.add(diag, bw[i] * w[i], out=buf[i * d + i, ...])
+    s01, s02, s12 = bw[0] * w[1], bw[0] * w[2], bw[1] * w[2]
+    np.subtract(s01, aw[2], out=buf[1, ...])
+    np.add(s01, aw[2], out=buf[d, ...])
+    np.add(s02, aw[1], out=buf[2, ...])
+    np.subtract(s02, aw[1], out=buf[2 * d, ...])
+    np.subtract(s12, aw[0], out=buf[d + 2, ...])
+    np.add(s12, aw[0], out=buf[2 * d + 1, ...])
 
 
 def _so3_exp(w: np.ndarray) -> np.ndarray:
     w = np.asarray(w, dtype=float)
-    theta = np.linalg.norm(w, axis=-1)
-    a, b, _ = _so3_coeffs(theta)
-    k = _skew(w)
-    eye = np.broadcast_to(np.eye(3), k.shape)
-    return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
+    c = entries(w)
+    theta2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+    a, b, _ = _so3_coeffs(np.sqrt(theta2))
+    buf, out = pose_buffer(w.shape[:-1], 3)
+    _rodrigues_into(buf, 3, c, theta2, a, b)
+    return out
 
 
 def _so3_log(Q: np.ndarray) -> np.ndarray:
@@ -87,9 +184,10 @@ def _so3_log(Q: np.ndarray) -> np.ndarray:
 
 def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     d = R.shape[-1] + 1
-    out = np.zeros((*R.shape[:-2], d, d))
+    out = np.empty((*np.broadcast_shapes(R.shape[:-2], p.shape[:-1]), d, d))
     out[..., :-1, :-1] = R
     out[..., :-1, -1] = p
+    out[..., -1, :-1] = 0.0
     out[..., -1, -1] = 1.0
     return out
 
@@ -116,6 +214,14 @@ class LieGroup:
     def relative(cls, g_world_k: np.ndarray, g_world_j: np.ndarray) -> np.ndarray:
         """λ_jk = g_k⁻¹ g_j: where j is, seen from k's body frame (left-invariant)."""
         return cls.inverse(g_world_k) @ np.asarray(g_world_j)
+
+    @classmethod
+    def relative_at(cls, g_world: np.ndarray, k: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """λ_{j[e] k[e]} for the pairs e of agents of one swarm g_world (N, d, d): relative(g_world[k], g_world[j]).
+
+        The homogeneous groups gather entries instead of whole poses: one pass per entry over the pairs."""
+        g_world = np.asarray(g_world, dtype=float)
+        return cls.relative(g_world[k], g_world[j])
 
     @classmethod
     def bracket(cls, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -320,12 +426,13 @@ def _rot2(theta: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
-def _se2_V_coeffs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """V(ω) = a I + b J with a = sin ω/ω, b = (1 − cos ω)/ω."""
+def _se2_V_coeffs(w: np.ndarray, sin_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """V(ω) = a I + b J with a = sin ω/ω, b = (1 − cos ω)/ω. `sin_w`: sin ω when the caller has it already."""
     small = np.abs(w) < _SMALL
     t = np.where(small, 1.0, w)
     w2 = w * w
-    a = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, np.sin(t) / t)
+    # Where not small t = ω, so sin ω / t is sin t / t; the small entries are discarded by the where.
+    a = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, (np.sin(t) if sin_w is None else sin_w) / t)
     b = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / t)
     return a, b
 
@@ -356,10 +463,19 @@ class SE2(LieGroup):
     @classmethod
     def exp(cls, x):
         x = np.asarray(x, dtype=float)
-        v, w = x[..., :2], x[..., 2]
-        a, b = _se2_V_coeffs(w)
-        p = np.stack([a * v[..., 0] - b * v[..., 1], b * v[..., 0] + a * v[..., 1]], axis=-1)
-        return _as_homogeneous(_rot2(w), p)
+        v1, v2, w = x[..., 0], x[..., 1], x[..., 2]
+        c, s = np.cos(w), np.sin(w)
+        a, b = _se2_V_coeffs(w, s)
+        buf, out = pose_buffer(x.shape[:-1], 3)
+        buf[0] = c
+        np.negative(s, out=buf[1, ...])
+        buf[2] = a * v1 - b * v2
+        buf[3] = s
+        buf[4] = c
+        buf[5] = b * v1 + a * v2
+        buf[6:8] = 0.0
+        buf[8] = 1.0
+        return out
 
     @classmethod
     def log(cls, g):
@@ -376,7 +492,62 @@ class SE2(LieGroup):
     def inverse(cls, g):
         g = np.asarray(g, dtype=float)
         Rt = np.swapaxes(g[..., :2, :2], -1, -2)
-        return _as_homogeneous(Rt, -np.einsum("...ij,...j->...i", Rt, g[..., :2, 2]))
+        return _as_homogeneous(Rt, -_mv(Rt, g[..., :2, 2]))
+
+    @classmethod
+    def relative(cls, g_world_k, g_world_j):
+        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 2)
+
+    @classmethod
+    def relative_at(cls, g_world, k, j):
+        e = entries(g_world, 2)[:6]  # rotation and translation rows; the last row is constant
+        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 2)
+
+    @classmethod
+    def Ad_apply(cls, g, x):
+        # Ad_g (v, ω) = (R v − ω J r, ω), summed in the order of the matrix product with Ad(g).
+        g = np.asarray(g, dtype=float)
+        x = np.asarray(x, dtype=float)
+        v1, v2, w = x[..., 0], x[..., 1], x[..., 2]
+        out = np.empty((*np.broadcast_shapes(g.shape[:-2], x.shape[:-1]), 3))
+        out[..., 0] = g[..., 0, 0] * v1 + g[..., 0, 1] * v2 + g[..., 1, 2] * w
+        out[..., 1] = g[..., 1, 0] * v1 + g[..., 1, 1] * v2 - g[..., 0, 2] * w
+        out[..., 2] = w
+        return out
+
+    @classmethod
+    def Ad_inv_apply(cls, g, x):
+        # Ad_g⁻¹ (v, ω) = (Rᵀ (v + ω J r), ω), without forming g⁻¹.
+        g = np.asarray(g, dtype=float)
+        x = np.asarray(x, dtype=float)
+        w = x[..., 2]
+        u1 = x[..., 0] - w * g[..., 1, 2]
+        u2 = x[..., 1] + w * g[..., 0, 2]
+        out = np.empty((*np.broadcast_shapes(g.shape[:-2], x.shape[:-1]), 3))
+        out[..., 0] = g[..., 0, 0] * u1 + g[..., 1, 0] * u2
+        out[..., 1] = g[..., 0, 1] * u1 + g[..., 1, 1] * u2
+        out[..., 2] = w
+        return out
+
+    @classmethod
+    def bracket(cls, x, y):
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        out = np.empty(np.broadcast_shapes(x.shape, y.shape))
+        out[..., 0] = -x[..., 2] * y[..., 1] + x[..., 1] * y[..., 2]
+        out[..., 1] = x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2]
+        out[..., 2] = 0.0
+        return out
+
+    @classmethod
+    def coad(cls, x, y):
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        out = np.empty(np.broadcast_shapes(x.shape, y.shape))
+        out[..., 0] = x[..., 2] * y[..., 1]
+        out[..., 1] = -x[..., 2] * y[..., 0]
+        out[..., 2] = x[..., 1] * y[..., 0] - x[..., 0] * y[..., 1]
+        return out
 
     @classmethod
     def Ad(cls, g):
@@ -439,15 +610,20 @@ class SE3(LieGroup):
     @classmethod
     def exp(cls, x):
         x = np.asarray(x, dtype=float)
-        v, w = x[..., :3], x[..., 3:]
-        theta = np.linalg.norm(w, axis=-1)
-        a, b, c = _so3_coeffs(theta)
-        k = _skew(w)
-        k2 = k @ k
-        eye = np.eye(3)
-        R = eye + a[..., None, None] * k + b[..., None, None] * k2
-        V = eye + b[..., None, None] * k + c[..., None, None] * k2
-        return _as_homogeneous(R, np.einsum("...ij,...j->...i", V, v))
+        e = entries(x)
+        v, w = e[:3], e[3:]
+        theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        a, b, c = _so3_coeffs(np.sqrt(theta2))
+        buf, out = pose_buffer(x.shape[:-1], 4)
+        _rodrigues_into(buf, 4, w, theta2, a, b)
+        # V v = v + b K v + c K² v with K v = ω × v: two cross products instead of building V.
+        wv = _cross(w, v)
+        wwv = _cross(w, wv)
+        for i in range(3):
+            np.add(v[i] + b * wv[i], c * wwv[i], out=buf[4 * i + 3, ...])
+        buf[12:15] = 0.0
+        buf[15] = 1.0
+        return out
 
     @classmethod
     def log(cls, g):
@@ -471,7 +647,16 @@ class SE3(LieGroup):
     def inverse(cls, g):
         g = np.asarray(g, dtype=float)
         Qt = np.swapaxes(g[..., :3, :3], -1, -2)
-        return _as_homogeneous(Qt, -np.einsum("...ij,...j->...i", Qt, g[..., :3, 3]))
+        return _as_homogeneous(Qt, -_mv(Qt, g[..., :3, 3]))
+
+    @classmethod
+    def relative(cls, g_world_k, g_world_j):
+        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 3)
+
+    @classmethod
+    def relative_at(cls, g_world, k, j):
+        e = entries(g_world, 2)[:12]  # rotation and translation rows; the last row is constant
+        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 3)
 
     @classmethod
     def Ad(cls, g):
@@ -495,26 +680,43 @@ class SE3(LieGroup):
 
     @classmethod
     def bracket(cls, x, y):
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        v1, w1, v2, w2 = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
-        return np.concatenate([np.cross(w1, v2) - np.cross(w2, v1), np.cross(w1, w2)], axis=-1)
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        a, b = entries(x), entries(y)
+        v1, w1, v2, w2 = a[:3], a[3:], b[:3], b[3:]
+        p, q = _cross(w1, v2), _cross(w2, v1)
+        lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+        return _assemble([p[0] - q[0], p[1] - q[1], p[2] - q[2], *_cross(w1, w2)], lead)
 
     @classmethod
     def coad(cls, x, y):
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        v, w, v2, w2 = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
-        return np.concatenate([-np.cross(w, v2), -np.cross(v, v2) - np.cross(w, w2)], axis=-1)
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        a, b = entries(x), entries(y)
+        v, w, v2, w2 = a[:3], a[3:], b[:3], b[3:]
+        p, q = _cross(v, v2), _cross(w, w2)
+        lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+        # −(ω × v2) is v2 × ω exactly: a product and its negated difference round the same.
+        return _assemble([*_cross(v2, w), -p[0] - q[0], -p[1] - q[1], -p[2] - q[2]], lead)
 
     @classmethod
     def Ad_apply(cls, g, x):
-        g = np.asarray(g, dtype=float)
-        x = np.asarray(x, dtype=float)
-        Q, r = g[..., :3, :3], g[..., :3, 3]
-        Qw = np.einsum("...ij,...j->...i", Q, x[..., 3:])
-        Qv = np.einsum("...ij,...j->...i", Q, x[..., :3])
-        return np.concatenate([Qv + np.cross(r, Qw), Qw], axis=-1)
+        g, x = np.asarray(g, dtype=float), np.asarray(x, dtype=float)
+        e, c = entries(g, 2), entries(x)
+        Qw = _rot_mv(e, c[3:], 4)
+        Qv = _rot_mv(e, c[:3], 4)
+        rQw = _cross((e[3], e[7], e[11]), Qw)
+        lead = np.broadcast_shapes(g.shape[:-2], x.shape[:-1])
+        return _assemble([Qv[0] + rQw[0], Qv[1] + rQw[1], Qv[2] + rQw[2], *Qw], lead)
+
+    @classmethod
+    def Ad_inv_apply(cls, g, x):
+        # Ad_g⁻¹ (v, ω) = (Qᵀ (v − r × ω), Qᵀ ω), without forming g⁻¹.
+        g, x = np.asarray(g, dtype=float), np.asarray(x, dtype=float)
+        e, c = entries(g, 2), entries(x)
+        w = c[3:]
+        rw = _cross((e[3], e[7], e[11]), w)
+        u = (c[0] - rw[0], c[1] - rw[1], c[2] - rw[2])
+        lead = np.broadcast_shapes(g.shape[:-2], x.shape[:-1])
+        return _assemble([*_rot_mtv(e, u, 4), *_rot_mtv(e, w, 4)], lead)
 
     @classmethod
     def project(cls, g):

@@ -25,6 +25,7 @@ __all__ = [
     "Cmd",
     "Control",
     "Event",
+    "Fault",
     "Keys",
     "Pose",
     "State",
@@ -93,6 +94,20 @@ class Control(_Msg, tag="control"):
     arg: str = ""
 
 
+class Fault(_Msg, tag="fault"):
+    """A live fault addressed to a running swarm (`swarm fail|heal|partition|rejoin|link|kill`)."""
+
+    action: str  # fail, heal, partition, rejoin, link, kill
+    edge: tuple[int, int] | None = None
+    for_s: float | None = None
+    groups: tuple[tuple[int, ...], ...] | None = None
+    agent: int | None = None
+    loss: float | None = None
+    delay_ms: float | None = None
+    jitter_ms: float | None = None
+    request_id: str = ""
+
+
 class Event(_Msg, tag="event"):
     """Anything worth a line in the run's event log: joins, leaves, crashes, faults, rejections."""
 
@@ -102,8 +117,8 @@ class Event(_Msg, tag="event"):
     text: str
 
 
-AnyMsg = Pose | State | Cmd | WorldTick | Control | Event
-M = TypeVar("M", Pose, State, Cmd, WorldTick, Control, Event)
+AnyMsg = Pose | State | Cmd | WorldTick | Control | Fault | Event
+M = TypeVar("M", Pose, State, Cmd, WorldTick, Control, Fault, Event)
 
 
 @dataclass(frozen=True)
@@ -201,7 +216,7 @@ class Channel(Generic[M]):
         n = self.n_agents
         if n is not None:
             agent = getattr(msg, "agent", 0)
-            if not 0 <= agent < n:
+            if agent is not None and not 0 <= agent < n:
                 return self._reject(key, "agent id")
             used = getattr(msg, "used", ())
             if any(not 0 <= j < n for j in used):
@@ -243,8 +258,40 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int) -> dict[
         "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
                                     "adjacency": n_agents * n_agents}, None),
         "control": Channel(Control),
+        "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents)),
         "event": Channel(Event),
     }
+
+
+_FAULT_ACTIONS = {"fail", "heal", "partition", "rejoin", "link", "kill"}
+
+
+def _fault_ok(n_agents: int):
+    def check(msg: Fault) -> str | None:
+        if msg.action not in _FAULT_ACTIONS:
+            return "unknown fault action"
+        ids = [*(msg.edge or ()), *(a for g in (msg.groups or ()) for a in g)]
+        if msg.agent is not None:
+            ids.append(msg.agent)
+        if any(not 0 <= a < n_agents for a in ids):
+            return "agent id"
+        if msg.edge is not None and msg.edge[0] == msg.edge[1]:
+            return "self-loop"
+        if msg.action in ("fail", "link") and msg.edge is None:
+            return f"{msg.action} needs an edge"
+        if msg.action == "partition" and (not msg.groups or len(msg.groups) < 2):
+            return "partition needs two groups"
+        if msg.action == "kill" and msg.agent is None:
+            return "kill needs an agent"
+        for name in ("for_s", "loss", "delay_ms", "jitter_ms"):
+            v = getattr(msg, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                return f"{name} must be ≥ 0"
+        if msg.loss is not None and msg.loss > 1:
+            return "loss must be ≤ 1"
+        return None
+
+    return check
 
 
 def flat(x: np.ndarray) -> tuple[float, ...]:

@@ -15,14 +15,17 @@ threads do not exist and deadlocks or silently drops traffic. Therefore:
 
 Lossy channels
 --------------
-zenoh-python exposes no counter of messages dropped by ``CongestionControl.DROP``; loss is
-measured at the receiver from gaps in an application-level sequence number, see
-:class:`SequenceTracker`.
+Plain zenoh publishers expose no counter of messages dropped by ``CongestionControl.DROP``
+(the adminspace metrics of this wheel carry only build info). Loss is measured at the
+receiver from gaps in an application-level sequence number, see :class:`SequenceTracker`.
+(The unstable ``zenoh.ext`` advanced publisher/subscriber can report ``Miss`` events too.)
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import json
 import socket
 import threading
@@ -77,8 +80,9 @@ class ZenohOptions:
     gossip_scouting: bool = True
     # Attach an HLC timestamp to every sample published by peers/clients (routers always do).
     timestamping: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
-    """Additional raw config entries, ``{"transport/link/tx/lease": 3000}``, applied last."""
+    # Raw config entries applied last, e.g. {"transport/link/tx/lease": 3000}; left out of
+    # the hash (dicts are unhashable) but still compared.
+    extra: dict[str, Any] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -148,6 +152,9 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
     if opts.mode == "peer" and opts.gossip_scouting:
         # zenoh 1.x wants a list here; the "router|peer" string form from older docs is rejected.
         conf["scouting"]["gossip"]["autoconnect"] = {"peer": ["router", "peer"]}
+    # zenoh's default back-off (1 s doubling to 4 s) turns a few ms of start-up skew
+    # between a process and its seed/router into seconds of delay.
+    conf["connect"]["retry"] = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
     if opts.timestamping:
         conf["timestamping"] = {"enabled": {"router": True, "peer": True, "client": True}}
     config = zenoh.Config.from_json5(json.dumps(conf))
@@ -169,15 +176,43 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     return f"tcp/[{host}]:{port}" if family == socket.AF_INET6 else f"tcp/{host}:{port}"
 
 
+_open_sessions: list[zenoh.Session] = []
+
+
+def _close_open_sessions() -> None:
+    for session in _open_sessions:
+        if not session.is_closed():
+            # close() raises "close operation timed out" when RX is wedged on a full FIFO
+            # handler; keep going so the remaining sessions still get closed.
+            with contextlib.suppress(zenoh.ZError):
+                session.close()
+    _open_sessions.clear()
+
+
+# Every callback subscriber (liveliness ones included) owns a non-daemon Python thread
+# ("pyo3-closure") that only ends when the subscriber is undeclared or its session closed.
+# Interpreter shutdown joins non-daemon threads *before* running atexit hooks, so a process
+# that forgets to close its session hangs on exit. threading's private pre-join hook is the
+# only place early enough to close sessions; fall back to atexit if it ever disappears.
+_register_pre_join = getattr(threading, "_register_atexit", atexit.register)
+_register_pre_join(_close_open_sessions)
+
+
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a session. Never ``fork()`` this process afterwards (see the module docstring).
 
-    Use it as a context manager, or call ``close()``: closing undeclares every publisher,
-    subscriber and liveliness token so remote watchers see the DELETE promptly instead of
-    waiting for the link lease to expire.
+    Prefer ``with open_session(opts) as session:``. Sessions still open when the main
+    thread finishes are closed by a shutdown hook, because exiting with a live callback
+    subscriber otherwise hangs. Closing undeclares every entity, so remote liveliness
+    watchers see the DELETE at once.
     """
     zenoh.try_init_log_from_env()
-    return zenoh.open(to_config(opts))
+    session = zenoh.open(to_config(opts))
+    # Sessions are not weak-referenceable; prune closed ones so long-lived processes that
+    # open many sessions (tests) do not accumulate them.
+    _open_sessions[:] = [s for s in _open_sessions if not s.is_closed()]
+    _open_sessions.append(session)
+    return session
 
 
 _CONGESTION: dict[str, zenoh.CongestionControl] = {
@@ -207,12 +242,13 @@ def declare_publisher(
       but a slow receiver back-pressures the sender (zenoh closes the link if it stays
       blocked for ``transport/link/tx/queue/congestion_control/block/wait_before_close``,
       5 s by default);
-    * ``"drop"``: ``put`` never waits long; messages are discarded when the queue is full.
-      zenoh does not count these drops, use :class:`SequenceTracker` at the receiver.
+    * ``"drop"``: ``put`` waits at most ``.../congestion_control/drop/wait_before_drop``
+      (1 ms) for queue space, then discards the message. zenoh does not count these drops;
+      use :class:`SequenceTracker` at the receiver.
 
-    ``express=True`` bypasses batching (lower latency, more packets). ``reliability`` only
-    selects among links of different reliability; over a single TCP link everything
-    arrives unless it is dropped by congestion control.
+    ``express=True`` sends the message at once instead of batching it (lower latency, more
+    packets). ``reliability`` is a hint for choosing among links of different reliability;
+    over the single TCP link we use, nothing is lost except by congestion control.
     """
     prio = priority if isinstance(priority, zenoh.Priority) else getattr(zenoh.Priority, priority.upper())
     return session.declare_publisher(
@@ -255,6 +291,21 @@ class SequenceTracker:
             return 0
         gap = seq - last - 1
         self._last[source] = seq
+        self.lost += gap
+        return gap
+
+    def observe_heartbeat(self, source: Any, last_sent: int) -> int:
+        """Record the sender's latest sequence number (final message or periodic heartbeat).
+
+        Gaps only show up when a later message arrives, so losses at the tail of a burst
+        stay invisible without this. Sent on a ``"block"`` channel, it is never dropped.
+        """
+        last = self._last.get(source)
+        if last is None or last_sent <= last:
+            self._last.setdefault(source, last_sent)
+            return 0
+        gap = last_sent - last
+        self._last[source] = last_sent
         self.lost += gap
         return gap
 
