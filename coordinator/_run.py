@@ -29,6 +29,7 @@ from swarm.report import convergence_report
 from swarm.scenario import Scenario
 from swarm.trajectory import Trajectory
 from swarm.transport import ZenohOptions, free_tcp_endpoint
+from topology._check import survivor_connectivity
 
 __all__ = ["RunResult", "make_run_id", "run_swarm"]
 
@@ -399,6 +400,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         coordinated = report.coordinated and not failure
         summary["convergence"] = report.to_dict()
         print(report.text)
+        summary["uniform_connectivity"] = survivor_connectivity(traj)
+        print(f"delivered graph: {summary['uniform_connectivity']['verdict']}")
     summary |= _link_table(sc, collector)
     own_rejects = {f"{key} [{why}]": c for ch in node.channels.values() for (key, why), c in ch.rejected.items()}
     if own_rejects:

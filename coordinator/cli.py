@@ -1,12 +1,13 @@
 """The `swarm` command line.
 
-Subcommands import their process shells lazily, so `swarm scenarios` or `swarm reference` never load zenoh
-or rerun.
+Subcommands import their process shells lazily: `swarm reference` runs on the pure numpy core (the parser
+itself only borrows zenoh's flag definitions).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -53,7 +54,14 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     path = traj.save(out / "trajectory.npz")
     report = convergence_report(sc, traj)
     print(report.text)
-    print(f"wrote {path}")
+    from topology._check import survivor_connectivity
+
+    uc = survivor_connectivity(traj)
+    print(f"delivered graph: {uc['verdict']}")
+    summary = {"scenario": sc.name, "source": "reference", "convergence": report.to_dict(),
+               "uniform_connectivity": uc}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"wrote {path} and {out / 'summary.json'}")
     return 0 if report.coordinated else 1
 
 

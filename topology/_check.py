@@ -421,3 +421,15 @@ def delivered_connectivity(
     out["source"] = "delivered"
     out["record_every"] = every
     return out
+
+
+def survivor_connectivity(traj) -> dict:
+    """`delivered_connectivity` among the agents still in the run at its end (the ones judged for coordination)."""
+    from swarm.trajectory import Trajectory
+
+    keep = traj.survivors()
+    view = Trajectory(t=traj.t, g=traj.g[:, keep], xi=traj.xi[:, keep], aux=traj.aux[:, keep],
+                      adjacency=traj.adjacency[:, keep][:, :, keep], group=traj.group, law=traj.law, dt_s=traj.dt_s)
+    out = delivered_connectivity(view)
+    out["agents"] = [int(k) for k in keep]
+    return out
