@@ -1,0 +1,154 @@
+"""Channel models, link schedules and scripted faults (pure), and what they do to coordination."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pytest
+
+from sim_world import run_reference
+from swarm import metrics as M
+from swarm.report import convergence_report
+from swarm.scenario import BurstSpec, ChannelSpec, EventSpec, GraphSpec, Scenario, ScheduleSpec, load_scenario
+from topology import InLink, LinkFaults, LinkModel, LinkParams, build_schedule
+from topology._check import survivor_connectivity
+
+SEED = 20261213
+print(f"test_channel seed {SEED}")
+
+
+def decisions(params: LinkParams, n: int, *, src=0, dst=1, seed=SEED):
+    model = LinkModel(params, seed, src, dst)
+    return [model.decide(i, t_send_s=0.01 * i) for i in range(n)]
+
+
+def test_decisions_are_a_pure_function_of_seed_link_and_index():
+    p = LinkParams(loss=0.3, delay_ms=20.0, jitter_ms=10.0)
+    assert decisions(p, 500) == decisions(p, 500)
+    assert decisions(p, 500) != decisions(p, 500, src=2)
+    assert decisions(p, 500) != decisions(p, 500, seed=SEED + 1)
+    # skipping messages (a realtime seq gap) does not shift later decisions
+    model = LinkModel(p, SEED, 0, 1)
+    assert [model.decide(i, t_send_s=0.0) for i in (3, 10, 11)] == [decisions(p, 12)[i] for i in (3, 10, 11)]
+
+
+def test_bernoulli_loss_rate():
+    d = decisions(LinkParams(loss=0.3), 20000)
+    lost = np.mean([not x.delivered for x in d])
+    assert lost == pytest.approx(0.3, abs=0.015)
+    assert {x.reason for x in d if not x.delivered} == {"loss"}
+
+
+def test_gilbert_elliott_is_bursty_with_the_stationary_loss():
+    p_enter, p_exit = 0.05, 0.2
+    d = decisions(LinkParams(burst=(p_enter, p_exit, 0.0, 1.0)), 40000)
+    lost = np.array([not x.delivered for x in d])
+    assert lost.mean() == pytest.approx(p_enter / (p_enter + p_exit), abs=0.02)
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0])))[::2]  # lengths of loss bursts
+    assert runs.mean() == pytest.approx(1 / p_exit, rel=0.15)
+    independent = decisions(LinkParams(loss=float(lost.mean())), 40000)
+    runs_b = np.diff(np.flatnonzero(np.diff(np.r_[0, [int(not x.delivered) for x in independent], 0])))[::2]
+    assert runs.mean() > 3 * runs_b.mean()
+
+
+@pytest.mark.parametrize("dist", ["uniform", "normal", "lognormal"])
+def test_delay_distributions(dist):
+    d = np.array([x.delay_s for x in decisions(LinkParams(delay_ms=40.0, jitter_ms=10.0, delay_dist=dist), 20000)])
+    assert d.mean() == pytest.approx(0.040, rel=0.03)
+    expected_std = 10.0 / np.sqrt(3) if dist == "uniform" else 10.0
+    assert d.std() == pytest.approx(expected_std / 1e3, rel=0.06)
+    assert d.min() >= 0.0
+    if dist == "uniform":
+        assert d.min() >= 0.030 - 1e-12 and d.max() <= 0.050 + 1e-12
+    const = {x.delay_s for x in decisions(LinkParams(delay_ms=40.0, jitter_ms=10.0, delay_dist="constant"), 50)}
+    assert const == {0.04}
+
+
+def test_blackout_drops_by_send_time():
+    d = decisions(LinkParams(blackouts_s=((0.5, 1.0),)), 200)
+    dropped = [i for i, x in enumerate(d) if not x.delivered]
+    assert dropped == list(range(50, 100)) and all(d[i].reason == "blackout" for i in dropped)
+
+
+def test_inlink_delays_by_ticks_uses_each_message_once_and_discards_late_arrivals():
+    link = InLink(LinkModel(LinkParams(delay_ms=25.0), SEED, 0, 1), 0.01)  # 25 ms = arrival 3 ticks later
+    for t in range(6):
+        link.offer(t, f"m{t}", up=True)
+    assert [link.take(t) for t in range(4)] == [None, None, None, (0, "m0")]
+    assert link.take(4) == (1, "m1") and link.take(4) is None  # once
+    # out of order: a message sent earlier that arrives after a newer one is discarded and counted
+    link2 = InLink(LinkModel(LinkParams(), SEED, 0, 1), 0.01)
+    link2._in_flight = [(5, 3, "late"), (4, 4, "newer")]
+    assert link2.take(4) == (4, "newer") and link2.take(5) is None
+    assert link2.counts["dropped: out of order"] == 1
+    down = InLink(LinkModel(LinkParams(), SEED, 0, 1), 0.01)
+    down.offer(0, "x", up=False)
+    assert down.take(0) is None and down.counts["dropped: link down"] == 1
+
+
+def base(**kw) -> Scenario:
+    return Scenario(name="t", group="SE2", law="se2_steering", n_agents=6, duration_s=kw.pop("duration_s", 20.0),
+                    seed=SEED, **kw)
+
+
+def test_markov_links_have_the_requested_mean_up_and_down_times():
+    sc = base(duration_s=400.0, graph=GraphSpec(kind="ring", schedule=ScheduleSpec(kind="markov", mean_up_s=2.0,
+                                                                                      mean_down_s=0.5)))
+    sched = build_schedule(sc)
+    on = np.array([[(0, 1) in {tuple(e) for e in sched.edges_at(i, dt_s=sc.dt_s)}] for i in range(sc.n_steps)])[:, 0]
+    edges = np.diff(np.r_[0, on.astype(int), 0])
+    ups = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    assert on.mean() == pytest.approx(2.0 / 2.5, abs=0.05)
+    assert ups.mean() * sc.dt_s == pytest.approx(2.0, rel=0.25)
+
+
+def test_scripted_events_fail_heal_partition_rejoin():
+    events = [EventSpec(t_s=1.0, action="fail", edge=(0, 1), for_s=1.0),
+              EventSpec(t_s=3.0, action="partition", groups=[[0, 1, 2], [3, 4, 5]]),
+              EventSpec(t_s=4.0, action="rejoin"), EventSpec(t_s=5.0, action="kill", agent=2)]
+    sc = base(duration_s=6.0, graph=GraphSpec(kind="complete"), events=events)
+    sched = build_schedule(sc)
+
+    def has(i, e):
+        return e in {tuple(int(x) for x in r) for r in sched.edges_at(i, dt_s=sc.dt_s)}
+
+    assert has(99, (0, 1)) and not has(100, (0, 1)) and not has(199, (0, 1)) and has(200, (0, 1))
+    assert has(100, (1, 0))
+    assert not has(300, (0, 3)) and has(300, (0, 2)) and has(400, (0, 3))
+    assert not has(500, (2, 0)) and not has(500, (0, 2)) and sched.killed_at(500) == {2}
+    assert sched.killed_at(499) == set()
+
+
+def test_link_faults_partition_cuts_agents_named_in_no_group():
+    f = LinkFaults()
+    f.split([[0, 1], [2, 3]])
+    assert not f.is_down(0, 1) and f.is_down(1, 2) and f.is_down(4, 0) and f.is_down(0, 4)
+
+
+def test_uniformly_connected_under_bursty_loss_and_delay_still_coordinates():
+    """30 % bursty loss (Gilbert–Elliott) and 20 ± 10 ms delay on the switching digraph."""
+    sc = load_scenario("se2-steering-switch", duration_s=120.0)
+    sc = msgspec.structs.replace(sc, channel=ChannelSpec(burst=BurstSpec(p_enter=0.1, p_exit=0.233), delay_ms=20.0,
+                                                         jitter_ms=10.0))
+    tr = run_reference(sc)
+    delivered = tr.adjacency.sum() / run_reference(load_scenario("se2-steering-switch", duration_s=120.0)
+                                                   ).adjacency.sum()
+    rep = convergence_report(sc, tr)
+    uc = survivor_connectivity(tr)
+    print(rep.text, f"\ndelivered fraction {delivered:.2f}; {uc['verdict']}")
+    assert 0.4 < delivered < 0.8
+    assert uc["uniformly_connected"]
+    assert rep.coordinated
+
+
+def test_delay_compensation_is_exact_for_a_known_velocity():
+    """With a constant 50 ms delay and the neighbours' last applied velocity, the predicted pose is the true one
+    once velocities are steady: compensation removes the delay's bias in λ_jk."""
+    sc = load_scenario("lic-se2-ring", duration_s=30.0)
+    lagged = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0))
+    comp = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0, compensate_delay=True))
+    G = sc.lie_group()
+    e = {name: M.e_lic(G, r.g[-1:], r.xi[-1:])[0] for name, r in (("lagged", run_reference(lagged)),
+                                                                 ("compensated", run_reference(comp)))}
+    print(e)
+    assert e["compensated"] < 1e-6
