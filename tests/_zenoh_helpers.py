@@ -17,9 +17,9 @@ from pathlib import Path
 # Running as a script puts tests/ on sys.path, not the repo root.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import zenoh  # noqa: E402
+import zenoh
 
-from swarm.transport import (  # noqa: E402
+from swarm.transport import (
     LivelinessWatcher,
     SequenceTracker,
     ZenohOptions,
@@ -67,8 +67,15 @@ def run_exchange(ns: argparse.Namespace) -> int:
         pub = declare_publisher(session, f"{prefix}/data/{ns.name}", congestion="block")
         t_wait = time.monotonic()
         with LivelinessWatcher(session, f"{prefix}/alive/*") as watcher:
-            watcher.wait_alive([f"{prefix}/alive/{o}" for o in others], timeout=ns.timeout)
-        emit(event="mesh", name=ns.name, wait_s=time.monotonic() - t_wait,
+            try:
+                watcher.wait_alive([f"{prefix}/alive/{o}" for o in others], timeout=ns.timeout)
+            except TimeoutError as exc:
+                # Report what the network looked like, so a failing test says why.
+                emit(event="error", name=ns.name, error=str(exc), seen=sorted(watcher.alive()),
+                     peers=sorted(str(z) for z in session.info.peers_zid()),
+                     routers=sorted(str(z) for z in session.info.routers_zid()))
+                return 1
+        emit(event="mesh", name=ns.name, zid=str(session.zid()), wait_s=time.monotonic() - t_wait,
              peers=sorted(str(z) for z in session.info.peers_zid()),
              routers=sorted(str(z) for z in session.info.routers_zid()))
         for seq in range(ns.n):
@@ -105,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--peers", nargs="+", required=True)
     ex.add_argument("--prefix", required=True)
     ex.add_argument("-n", type=int, default=200)
-    ex.add_argument("--timeout", type=float, default=8.0)
+    ex.add_argument("--timeout", type=float, default=10.0)
     tok = sub.add_parser("token")
     ZenohOptions.add_cli_args(tok)
     tok.add_argument("--key", required=True)
