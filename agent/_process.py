@@ -63,6 +63,7 @@ class AgentProcess(Node):
         # state to a complete history: drop under congestion, and count the gaps by sequence number.
         self._state_pub = declare_publisher(self.session, self.keys.state(agent_id),
                                             congestion="drop" if realtime else "block", express=realtime)
+        self._cmd_key = self.keys.cmd(agent_id)
         self._cmd_pub = declare_publisher(self.session, self.keys.cmd(agent_id), congestion="block",
                                           express=realtime)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
@@ -174,7 +175,7 @@ class AgentProcess(Node):
         msg = State(v=1, agent=self.k, tick=pose.tick, t_s=pose.t_s, stamp_ns=wall_ns(), seq=self._seq_out,
                     g=pose.g, aux=flat(self.aux), xi=flat(self.xi_prev))
         self._seq_out += 1
-        self._state_pub.put(self.channels["state"].encode(msg))
+        self._state_pub.put(self.channels["state"].encode(msg, key=self.keys.state(self.k)))
         self.counters["states sent"] += 1
 
     def _payload(self, msg: State):
@@ -243,7 +244,8 @@ class AgentProcess(Node):
             for j in self.in_neighbours:
                 if j in got:
                     self.in_links[j].offer(tick, self._payload(got[j]), up=j in up)
-            self._cmd_pub.put(self.channels["cmd"].encode(self._step_law(pose, *self._receive(pose))))
+            cmd = self._step_law(pose, *self._receive(pose))
+            self._cmd_pub.put(self.channels["cmd"].encode(cmd, key=self._cmd_key))
             tick += 1
 
     def run_realtime(self) -> None:
@@ -274,7 +276,7 @@ class AgentProcess(Node):
                      if j in up and (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and j not in self._dead]
             self.counters["neighbour states too old"] += sum(
                 1 for j, (_, t_rx) in latest.items() if j in up and (now - t_rx) / 1e9 > rt.neighbour_timeout_s)
-            self._cmd_pub.put(self.channels["cmd"].encode(self._step_realtime(pose, fresh)))
+            self._cmd_pub.put(self.channels["cmd"].encode(self._step_realtime(pose, fresh), key=self._cmd_key))
             self.counters["commands sent"] += 1
             next_t += period
             delay = next_t - time.monotonic()

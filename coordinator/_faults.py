@@ -13,7 +13,7 @@ import os
 import re
 from pathlib import Path
 
-from swarm.wire import Channel, Fault, Keys
+from swarm.wire import SECRET_ENV, Channel, Fault, Keys
 
 __all__ = ["find_run", "parse_duration_s", "parse_edge", "parse_groups", "send_fault"]
 
@@ -76,17 +76,22 @@ def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = N
     """Deliver a fault to the coordinator of a running swarm; returns its acknowledgement."""
     from swarm.transport import LivelinessWatcher, ZenohOptions, open_session
 
+    secret_hex = os.environ.get(SECRET_ENV)
     if endpoint is None:
         info = find_run(run)
         endpoint, run_id = info["endpoint"], info["run_id"]
+        secret_hex = info.get("secret", secret_hex)
     if run_id is None:
         raise LookupError("with -e ENDPOINT, also give --run RUN_ID")
+    if secret_hex is None:
+        raise LookupError(f"the run secret: set ${SECRET_ENV} (runs/<run-id>/run.json, coordinator host)")
     keys = Keys(run_id)
-    payload = Channel(Fault).encode(fault)
+    key = keys.control("fault")
+    payload = Channel(Fault, secret=bytes.fromhex(secret_hex) if secret_hex else None).encode(fault, key=key)
     with open_session(ZenohOptions(mode="client", connect=[endpoint])) as session:
         with LivelinessWatcher(session, keys.alive_all("coordinator")) as watcher:
             watcher.wait_alive([keys.alive("coordinator")], timeout=timeout_s)
-        replies = list(session.get(keys.control("fault"), payload=payload, timeout=timeout_s))
+        replies = list(session.get(key, payload=payload, timeout=timeout_s))
     for reply in replies:
         if reply.ok is not None:
             return reply.ok.payload.to_bytes().decode()

@@ -29,6 +29,7 @@ from swarm.report import convergence_report
 from swarm.scenario import Scenario
 from swarm.trajectory import Trajectory
 from swarm.transport import ZenohOptions, free_tcp_endpoint
+from swarm.wire import SECRET_ENV, new_secret
 from topology._check import survivor_connectivity
 
 __all__ = ["RunResult", "make_run_id", "run_swarm"]
@@ -244,7 +245,8 @@ def _percentiles(samples: list[float]) -> dict:
 
 
 def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = None, topology: str = "peer",
-              run_id: str | None = None, listen: str | None = None, show_status: bool = True,
+              run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
+              show_status: bool = True,
               extra_env: dict | None = None) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
@@ -257,11 +259,12 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     scenario_path = out / "scenario.toml"
     scenario_path.write_text(sc.to_toml())
     seed_endpoint = listen or free_tcp_endpoint()
+    join = list(connect or ())  # an existing zenoh network this run joins (other runs, a site router)
     if topology == "router":
-        own = ZenohOptions(mode="router", listen=[seed_endpoint])
+        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join)
         child_z = ["-m", "client", "-e", seed_endpoint]
     else:
-        own = ZenohOptions(mode="peer", listen=[seed_endpoint])
+        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join)
         child_z = ["-m", "peer", "-e", seed_endpoint, "-l", "tcp/127.0.0.1:0"]
     status = _Status(enabled=show_status)
     t_wall0 = time.monotonic()
@@ -276,7 +279,9 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             previous[sig] = signal.signal(sig, on_signal)
     procs: dict[str, subprocess.Popen] = {}
     logs = []
-    node = Node(sc, role="coordinator", index=0, run_id=run_id, zenoh_options=own)
+    secret_hex = os.environ[SECRET_ENV] if SECRET_ENV in os.environ else new_secret()  # "" turns auth off
+    node = Node(sc, role="coordinator", index=0, run_id=run_id, zenoh_options=own,
+                secret=bytes.fromhex(secret_hex) if secret_hex else None)
     collector = _Collector(node, sc, echo=status.echo)
     node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
     exit_code = EXIT_OK
@@ -303,9 +308,11 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     fault_queryable = node.session.declare_queryable(node.keys.control("fault"), on_fault)
     try:
         node.announce(peers=[], timeout_s=1.0)
-        (out / "run.json").write_text(json.dumps({"run_id": run_id, "endpoint": seed_endpoint, "topology": topology,
-                                                  "coordinator_pid": os.getpid()}))
-        env = {**os.environ, **(extra_env or {})}
+        run_json = out / "run.json"
+        run_json.touch(mode=0o600)  # it holds the run secret: readable by this user only
+        run_json.write_text(json.dumps({"run_id": run_id, "endpoint": seed_endpoint, "topology": topology,
+                                        "coordinator_pid": os.getpid(), "secret": secret_hex}))
+        env = {**os.environ, **(extra_env or {}), SECRET_ENV: secret_hex}
         base = [sys.executable, "-m", "coordinator.cli"]
         common = [str(scenario_path), "--run-id", run_id, "--clock", clock, *child_z]
         cmds = {"world": [*base, "world", *common]}
@@ -335,7 +342,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             time.sleep(0.05)  # polling the liveliness watcher's set; the wait itself is on tokens
         status.update("", force=True)
         collector.t0 = time.monotonic()
-        publish_control(node.session, node.keys, "start", json.dumps({"clock": clock}))
+        publish_control(node, "start", json.dumps({"clock": clock}))
         collector.record("coordinator", "start", f"{sc.n_agents} agents, clock {clock}, zenoh {topology}", t_s=0.0)
         last_msgs, last_t = 0, time.monotonic()
         rate = 0.0
@@ -369,7 +376,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     finally:
         node.stopped.set()
         try:
-            publish_control(node.session, node.keys, "stop")
+            publish_control(node, "stop")
         except Exception as exc:  # the session itself may be what failed; the processes are still ours to end
             failure = failure or f"could not publish stop: {exc}"
         expected = {"world"} | {f"agent/{k}" for k in range(sc.n_agents) if k not in collector.lost}

@@ -144,7 +144,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
-                       topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen)
+                       topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect)
     return result.exit_code
 
 
@@ -218,6 +218,8 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--listen", metavar="ENDPOINT",
                    help="the coordinator's zenoh endpoint that children (and remote agents) connect to "
                         "(default: a free tcp port on 127.0.0.1)")
+    s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
+                   help="join an existing zenoh network as well (another run, a site router); repeatable")
     s.set_defaults(func=_cmd_run)
 
     faults = {
@@ -263,12 +265,16 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from swarm.scenario import ScenarioError
+    from swarm.wire import SecretError
 
     args = _build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ScenarioError as exc:
         print(f"swarm: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except SecretError as exc:
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -102,7 +102,8 @@ class WorldProcess(Node):
         t_s = self.tick * self.scenario.dt_s
         enc = self.channels["pose"].encode
         for k in sorted(alive):
-            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k]))))
+            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
+                                       key=self.keys.pose(k)))
 
     def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
         n = self.n
@@ -111,7 +112,7 @@ class WorldProcess(Node):
             adj[k, list(js)] = 1
         tick = WorldTick(v=1, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g), xi=flat(xi),
                          alive=tuple(sorted(alive)), adjacency=tuple(adj.ravel().tolist()))
-        self._tick_pub.put(self.channels["tick"].encode(tick))
+        self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         g_next = integrate(self.group, self.g, xi, dt_s=self.scenario.dt_s)
         # An agent that is gone does not move: its row keeps its last pose.
         dead = [k for k in range(n) if k not in alive]

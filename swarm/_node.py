@@ -11,7 +11,7 @@ from collections import Counter
 import zenoh
 
 from swarm._scenario import Scenario
-from swarm._wire import Channel, Control, Event, Keys, channels_for
+from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, run_secret
 from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, declare_token, open_session
 
 __all__ = ["Node", "wall_ns"]
@@ -30,15 +30,17 @@ class Node:
     coordinator starts the run once every `ready` token is up.
     """
 
-    def __init__(self, sc: Scenario, *, role: str, index: int, run_id: str, zenoh_options: ZenohOptions) -> None:
+    def __init__(self, sc: Scenario, *, role: str, index: int, run_id: str, zenoh_options: ZenohOptions,
+                 secret: bytes | str | None = "env") -> None:
         self.scenario = sc
         self.role, self.index = role, index
         self.name = f"{role}/{index}" if role == "agent" else role
         self.keys = Keys(run_id)
         self.law = sc.build_law()
         self.group = sc.lie_group()
+        self.secret = run_secret() if secret == "env" else secret
         self.channels: dict[str, Channel] = channels_for(self.group, n_agents=sc.n_agents,
-                                                         aux_dim=self.law.aux_dim)
+                                                         aux_dim=self.law.aux_dim, secret=self.secret)
         self.counters: Counter = Counter()
         self.started = threading.Event()
         self.stopped = threading.Event()
@@ -102,7 +104,7 @@ class Node:
     # -- events ---------------------------------------------------------------------------------------
     def event(self, kind: str, text: str, *, t_s: float = 0.0) -> None:
         msg = Event(v=1, source=self.name, kind=kind, t_s=t_s, text=text)
-        self._events.put(self.channels["event"].encode(msg))
+        self._events.put(self.channels["event"].encode(msg, key=self.keys.events))
 
     def report_counters(self, extra: dict | None = None) -> None:
         rejected = {f"{key} [{reason}]": n for ch in self.channels.values() for (key, reason), n in ch.rejected.items()}
@@ -121,10 +123,8 @@ class Node:
         self.close()
 
 
-def publish_control(session: zenoh.Session, keys: Keys, command: str, arg: str = "") -> None:
-    from swarm._wire import SCHEMA_VERSION
-
-    channel = Channel(Control)
-    session.put(keys.control("run"), channel.encode(Control(v=SCHEMA_VERSION, command=command, t_wall_ns=wall_ns(),
-                                                            arg=arg)),
-                congestion_control=zenoh.CongestionControl.BLOCK)
+def publish_control(node: Node, command: str, arg: str = "") -> None:
+    key = node.keys.control("run")
+    msg = Control(v=SCHEMA_VERSION, command=command, t_wall_ns=wall_ns(), arg=arg)
+    node.session.put(key, node.channels["control"].encode(msg, key=key),
+                     congestion_control=zenoh.CongestionControl.BLOCK)

@@ -8,7 +8,11 @@ schema, and counts the reason per key.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
+import os
+import secrets
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,13 +32,18 @@ __all__ = [
     "Fault",
     "Keys",
     "Pose",
+    "SecretError",
     "State",
     "WorldTick",
     "channels_for",
     "flat",
+    "new_secret",
+    "run_secret",
 ]
 
 SCHEMA_VERSION = 1
+TAG_BYTES = 16
+SECRET_ENV = "LIESWARM_SECRET"
 
 Floats = tuple[float, ...]
 
@@ -185,6 +194,7 @@ class Channel(Generic[M]):
     lengths: dict[str, int] = field(default_factory=dict)  # field → required tuple length
     n_agents: int | None = None
     check: Callable[[M], str | None] | None = None  # semantic check: returns the reason to reject, or None
+    secret: bytes | None = None  # the run secret: every message carries an HMAC of (key, body)
     rejected: Counter = field(default_factory=Counter)  # (key, reason) → count
     accepted: int = 0
 
@@ -192,10 +202,21 @@ class Channel(Generic[M]):
         self._decoder = msgspec.msgpack.Decoder(AnyMsg)
         self._encoder = msgspec.msgpack.Encoder()
 
-    def encode(self, msg: M) -> bytes:
-        return self._encoder.encode(msg)
+    def _tag(self, key: str, body: bytes) -> bytes:
+        assert self.secret is not None
+        return hmac.new(self.secret, key.encode() + b"\0" + body, hashlib.sha256).digest()[:TAG_BYTES]
+
+    def encode(self, msg: M, *, key: str) -> bytes:
+        """msgpack body, then (with a run secret) a 16-byte HMAC-SHA256 tag binding it to the key it is put on."""
+        body = self._encoder.encode(msg)
+        return body + self._tag(key, body) if self.secret is not None else body
 
     def decode(self, payload: bytes, *, key: str = "") -> M | None:
+        if self.secret is not None:
+            body, tag = payload[:-TAG_BYTES], payload[-TAG_BYTES:]
+            if len(payload) <= TAG_BYTES or not hmac.compare_digest(tag, self._tag(key, body)):
+                return self._reject(key, "bad signature")
+            payload = body
         try:
             msg = self._decoder.decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, OverflowError):
@@ -239,7 +260,36 @@ class Channel(Generic[M]):
         return sum(self.rejected.values())
 
 
-def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int) -> dict[str, Channel]:
+class SecretError(RuntimeError):
+    """The run secret is missing or malformed: the process cannot take part in the run."""
+
+
+def new_secret() -> str:
+    return secrets.token_hex(32)
+
+
+def run_secret(*, required: bool = True) -> bytes | None:
+    """The run secret from $LIESWARM_SECRET (hex). The coordinator sets it for its children; set it yourself
+    on every host of a multi-host run. An empty value turns authentication off, deliberately."""
+    value = os.environ.get(SECRET_ENV)
+    if value is None:
+        if required:
+            raise SecretError(f"${SECRET_ENV} is not set: every process of a run needs the run secret (swarm run "
+                               "sets it for its children; for other hosts copy it from runs/<run-id>/run.json)")
+        return None
+    if value == "":
+        return None
+    try:
+        secret = bytes.fromhex(value)
+    except ValueError:
+        raise SecretError(f"${SECRET_ENV}: not a hex string") from None
+    if len(secret) < 16:
+        raise SecretError(f"${SECRET_ENV}: at least 16 bytes (32 hex digits), got {len(secret)}")
+    return secret
+
+
+def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int,
+                 secret: bytes | None = None) -> dict[str, Channel]:
     """The decoders a run needs, with its fixed tuple lengths and a pose check (orthogonal rotation, last row)."""
     d, n = group.matrix_dim, group.dim
     d2, algebra_dim = d * d, n
@@ -252,14 +302,14 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int) -> dict[
         return None
 
     return {
-        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok),
-        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok),
-        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents),
+        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret),
+        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret),
+        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret),
         "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
-                                    "adjacency": n_agents * n_agents}, None),
-        "control": Channel(Control),
-        "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents)),
-        "event": Channel(Event),
+                                    "adjacency": n_agents * n_agents}, None, None, secret),
+        "control": Channel(Control, secret=secret),
+        "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents), secret=secret),
+        "event": Channel(Event, secret=secret),
     }
 
 

@@ -28,11 +28,12 @@ class _Ticks:
     def __init__(self, sc, info):
         self.cond = threading.Condition()
         self.tick = -1
-        ch = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim)["tick"]
+        ch = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
+                          secret=bytes.fromhex(info["secret"]))["tick"]
         self.session = open_session(ZenohOptions(mode="client", connect=[info["endpoint"]]))
 
         def on_tick(sample):
-            msg = ch.decode(sample.payload.to_bytes())
+            msg = ch.decode(sample.payload.to_bytes(), key=str(sample.key_expr))
             if msg is not None:
                 with self.cond:
                     self.tick = max(self.tick, msg.tick)

@@ -219,10 +219,12 @@ def test_clean_completion_leaves_no_process_behind(tmp_path):
 
 
 def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
+    import json
+
     import msgspec
 
     from swarm.transport import LivelinessWatcher, ZenohOptions, free_tcp_endpoint, open_session
-    from swarm.wire import Cmd, Keys, Pose, State
+    from swarm.wire import Channel, Cmd, Keys, Pose, State
 
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=6.0, seed=SEED)
     endpoint = free_tcp_endpoint()
@@ -231,34 +233,38 @@ def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
     keys = Keys("fuzz-test")
     nan = float("nan")
     enc = msgspec.msgpack.encode
-    bad_payloads = [b"", b"\x00\xff garbage", b"\x93\x01\x02", enc([1, 2, 3]),
-                    enc(State(v=1, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=10**6, g=(nan,) * 9, aux=(nan,) * 3,
-                              xi=(0.0,) * 3)),
-                    enc(Cmd(v=1, agent=1, tick=5, seq=10**6, xi=(nan, 0.0, 0.0), used=())),
-                    enc(Pose(v=1, agent=1, tick=5, t_s=nan, g=(1.0,) * 9)),
-                    enc(State(v=99, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=1, g=(0.0,) * 9, aux=(0.0,) * 3,
-                              xi=(0.0,) * 3))]
+    messages = [State(v=1, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=10**6, g=(nan,) * 9, aux=(nan,) * 3,
+                      xi=(0.0,) * 3),
+                Cmd(v=1, agent=1, tick=5, seq=10**6, xi=(nan, 0.0, 0.0), used=()),
+                Pose(v=1, agent=1, tick=5, t_s=nan, g=(1.0,) * 9),
+                State(v=99, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=1, g=(0.0,) * 9, aux=(0.0,) * 3, xi=(0.0,) * 3)]
+    raw = [b"", b"\x00\xff garbage", b"\x93\x01\x02", enc([1, 2, 3])] + [enc(m) for m in messages]
     targets = [keys.pose(1), keys.state(1), keys.cmd(1), keys.world_tick, keys.control("run"), keys.events]
     try:
         lines.wait_for("coordinator: start", timeout=60)
+        secret = bytes.fromhex(json.loads((out / "run.json").read_text())["secret"])
+        signer = Channel(State, secret=secret)  # a participant with the secret but buggy output
         with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
             # like any participant, wait until the others' declarations have reached us (their tokens follow them)
             with LivelinessWatcher(s, keys.alive_all()) as watcher:
                 watcher.wait_alive([keys.alive("world")] + [keys.alive("agent", k) for k in range(4)], timeout=20)
             for _ in range(5):
                 for key in targets:
-                    for payload in bad_payloads:
-                        s.put(key, payload)
+                    for payload in raw:
+                        s.put(key, payload)  # unsigned: a process without the run secret
+                    for m in messages:
+                        s.put(key, signer.encode(m, key=key))  # signed, but malformed content
         assert proc.wait(timeout=60) == 0, lines.text()
     finally:
         if proc.poll() is None:
             proc.kill()
     _, summary = R.load(out)
     assert set(summary["exit_codes"].values()) == {0}
-    assert summary["convergence"]["coordinated"] or summary["convergence"]["errors"]
+    assert summary["convergence"]["coordinated"]
     rejected = summary["rejected"]
     for who in ("world", "agent/1", "agent/2", "coordinator"):
         assert who in rejected and sum(rejected[who].values()) > 0, (who, rejected)
+        assert any("bad signature" in k for k in rejected[who]), rejected[who]
     assert any("non-finite" in k for k in rejected["agent/2"]), rejected["agent/2"]
     assert any("outside" in k or "non-finite" in k for k in rejected["world"]), rejected["world"]
     tr, _ = R.load(out)
