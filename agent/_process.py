@@ -30,11 +30,12 @@ _LATENCY_SAMPLES = 4000
 
 class AgentProcess(Node):
     def __init__(self, sc: Scenario, *, agent_id: int, run_id: str, zenoh_options: ZenohOptions,
-                 clock: str) -> None:
+                 clock: str, rejoin: bool = False) -> None:
         if not 0 <= agent_id < sc.n_agents:
             raise ValueError(f"--id {agent_id}: the scenario has agents 0..{sc.n_agents - 1}")
         self.k = agent_id
         self.clock = clock
+        self.rejoin = rejoin
         self.schedule = build_schedule(sc)
         union = self.schedule.union()
         self.in_neighbours = sorted({int(j) for j, k in union if k == agent_id})
@@ -219,8 +220,10 @@ class AgentProcess(Node):
                 self._leave(tick)
                 return
             with self._cond:
-                if not self._cond.wait_for(lambda t=tick: t in self._poses or self.stopped.is_set(), timeout=stall):
-                    self._stall(f"no pose for tick {tick} from the world within {stall:g} s")
+                # twice the stall timeout: when the world is waiting for some agent, the world names it first
+                if not self._cond.wait_for(lambda t=tick: t in self._poses or self.stopped.is_set(),
+                                           timeout=2 * stall):
+                    self._stall(f"no pose for tick {tick} from the world within {2 * stall:g} s")
                     return
                 if self.stopped.is_set():
                     return
@@ -315,10 +318,49 @@ class AgentProcess(Node):
         self.counters["stalls"] += 1
         self.event("stall", why)
 
+    def _adopt_aux(self) -> None:
+        """Rejoin rule: take the first fresh in-neighbour state heard, expressed in k's own frame (T(λ_jk) aux_j,
+        the consensus's own transform), so k starts from what the swarm agrees on instead of a stale or initial
+        value; if none is heard within neighbour_timeout_s, the scenario's initialisation at k's current pose."""
+        rt = self.scenario.runtime
+        with self._cond:
+            # the world takes it back on seeing its token: wait for its pose, then for a neighbour's state
+            self._cond.wait_for(lambda: bool(self._poses) or self.stopped.is_set(), timeout=rt.stall_timeout_s)
+            self._cond.wait_for(lambda: bool(self._latest or self._delayed) or self.stopped.is_set(),
+                                timeout=2 * rt.neighbour_timeout_s)
+            self._release_delayed()
+            if not self._poses:
+                return
+            pose = self._poses[max(self._poses)]
+            latest = sorted(self._latest.items())
+        G, d = self.group, self.group.matrix_dim
+        g_k = np.asarray(pose.g).reshape(d, d)
+        # receivers drop states whose seq is not newer than the last one they had from this agent
+        self._seq_out = pose.tick
+        if latest:
+            j, (state, _) = latest[0]
+            g_j, aux_j, _ = self._payload(state)
+            nb = Neighbourhood(1, np.zeros(1, dtype=np.intp), (G.inverse(g_k) @ g_j)[None], aux_j[None])
+            self.aux = self.law.consensus(np.zeros((1, self.law.aux_dim)), nb)[0]
+            how = f"adopted agent {j}'s auxiliary state"
+        else:
+            self.aux = self.law.init_aux(g_k[None], self.scenario.rng("aux"))[0]
+            how = "no neighbour heard: initialised at its current pose"
+        self.event("rejoined", f"at tick {pose.tick}: {how}", t_s=pose.t_s)
+
     def run(self) -> None:
-        peers = [self.keys.alive("world"), self.keys.alive("coordinator")]
-        peers += [self.agent_key(j) for j in sorted(set(self.in_neighbours) | set(self.out_neighbours))]
-        self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
+        if self.rejoin:
+            if self.clock != "realtime":
+                raise ValueError("--rejoin: only a realtime run can be rejoined (lockstep ticks wait for no one)")
+            # the run is under way: no start signal will come, and some peers may be gone for good
+            self.announce(peers=[self.keys.alive("world"), self.keys.alive("coordinator")],
+                          timeout_s=self.scenario.runtime.startup_timeout_s)
+            self.started.set()
+            self._adopt_aux()
+        else:
+            peers = [self.keys.alive("world"), self.keys.alive("coordinator")]
+            peers += [self.agent_key(j) for j in sorted(set(self.in_neighbours) | set(self.out_neighbours))]
+            self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
         self.started.wait()
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()

@@ -35,6 +35,7 @@ from topology._check import survivor_connectivity
 __all__ = ["RunResult", "make_run_id", "run_swarm"]
 
 EXIT_OK, EXIT_NOT_COORDINATED, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+MAX_WORLD_RESTARTS = 3
 
 
 def make_run_id(sc: Scenario) -> str:
@@ -66,8 +67,11 @@ class _Collector:
         self.counters: dict[str, dict] = {}
         self.done = threading.Event()
         self.failed = threading.Event()
+        self.world_lost = threading.Event()
         self.failure = ""
         self.lost: set[int] = set()
+        self.ever_lost: set[int] = set()  # a crashed process that the run survived is not the run's failure
+        self.stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.n_messages = 0
         self.t0 = time.monotonic()
         s = node.session
@@ -102,6 +106,9 @@ class _Collector:
         if msg is None or key != self.node.keys.cmd(msg.agent):
             return
         with self.lock:
+            latest = max(self.ticks) if self.ticks else 0
+            if msg.tick < latest - self.stale_ticks:
+                return  # the world rejects it too: computed from a pose long gone
             self.used[msg.tick][msg.agent] = msg.used
 
     def _on_event(self, sample: zenoh.Sample) -> None:
@@ -130,18 +137,21 @@ class _Collector:
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         keys = self.node.keys
-        if alive:
-            return
         if key.startswith(keys.alive("agent", "")):
             k = keys.last_segment_int(key)
-            if k is not None and k not in self.lost and not self.node.stopped.is_set():
+            if k is None or self.node.stopped.is_set():
+                return
+            if alive and k in self.lost:
+                self.lost.discard(k)
+                self.record(f"agent/{k}", "rejoined", "liveliness token back", t_s=self.latest_t())
+            elif not alive and k not in self.lost:
                 self.lost.add(k)
+                self.ever_lost.add(k)
                 self.record(f"agent/{k}", "lost", "liveliness token gone (process died or disconnected)",
                             t_s=self.latest_t())
-        elif key == keys.alive("world") and not self.node.stopped.is_set():
+        elif key == keys.alive("world") and not alive and not self.node.stopped.is_set():
             self.record("world", "lost", "liveliness token gone")
-            self.failure = "the world process is gone"
-            self.failed.set()
+            self.world_lost.set()
 
     def latest_t(self) -> float | None:
         with self.lock:
@@ -315,7 +325,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         env = {**os.environ, **(extra_env or {}), SECRET_ENV: secret_hex}
         base = [sys.executable, "-m", "coordinator.cli"]
         common = [str(scenario_path), "--run-id", run_id, "--clock", clock, *child_z]
-        cmds = {"world": [*base, "world", *common]}
+        checkpoint = out / "world.ckpt.npz"
+        cmds = {"world": [*base, "world", *common, "--checkpoint", str(checkpoint)]}
         for k in range(sc.n_agents):
             cmds[f"agent-{k}"] = [*base, "agent", "--id", str(k), *common]
         for name, cmd in cmds.items():
@@ -346,6 +357,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         collector.record("coordinator", "start", f"{sc.n_agents} agents, clock {clock}, zenoh {topology}", t_s=0.0)
         last_msgs, last_t = 0, time.monotonic()
         rate = 0.0
+        restarts = 0
         while not collector.done.is_set():
             if collector.failed.is_set():
                 failure = collector.failure
@@ -353,10 +365,24 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             if interrupted.is_set():
                 failure = "interrupted"
                 break
-            crashed = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
-            if crashed.get("world") is not None:
-                failure = f"the world exited with code {crashed['world']}"
-                break
+            world_code = procs["world"].poll()
+            if collector.world_lost.is_set() or world_code is not None:
+                # Realtime: the world is restarted from its last checkpoint (the agents held their commands
+                # meanwhile: no pose, no command). Lockstep cannot resume a tick barrier: the run fails.
+                if clock != "realtime" or restarts >= MAX_WORLD_RESTARTS or not checkpoint.exists():
+                    failure = (f"the world exited with code {world_code}" if world_code is not None
+                               else "the world process is gone")
+                    break
+                if world_code is None:
+                    procs["world"].kill()
+                    procs["world"].wait()
+                restarts += 1
+                collector.world_lost.clear()
+                procs["world"] = subprocess.Popen([*cmds["world"], "--resume"], stdout=logs[0],
+                                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                                  start_new_session=True)
+                collector.record("coordinator", "restart", f"world restarted from its checkpoint ({restarts})",
+                                 t_s=collector.latest_t())
             now = time.monotonic()
             if now - last_t > 0.5:
                 rate = (collector.n_messages - last_msgs) / (now - last_t)
@@ -395,7 +421,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             signal.signal(sig, handler)
     wall_s = time.monotonic() - t_wall0
     bad_children = {name: c for name, c in codes.items() if c != 0 and name.replace("agent-", "") not in
-                    {str(k) for k in collector.lost}}
+                    {str(k) for k in collector.ever_lost}}
     traj = collector.trajectory() if collector.ticks else None
     summary: dict = {"run_id": run_id, "scenario": sc.name, "clock": clock, "zenoh_topology": topology,
                      "n_agents": sc.n_agents, "ticks": len(collector.ticks), "n_steps": sc.n_steps,
@@ -483,6 +509,7 @@ def _stop_children(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0)
             pass
     for p in procs.values():
         if p.poll() is None:
+            p.send_signal(signal.SIGCONT)  # a stopped (SIGSTOP) child cannot act on SIGTERM
             p.terminate()
     for p in procs.values():
         try:

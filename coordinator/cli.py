@@ -115,8 +115,14 @@ def _cmd_world(args: argparse.Namespace) -> int:
     from swarm.transport import ZenohOptions
 
     sc = load_scenario(args.scenario)
-    with WorldProcess(sc, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
-                      clock=args.clock or sc.runtime.clock) as world:
+    try:
+        world = WorldProcess(sc, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
+                             clock=args.clock or sc.runtime.clock,
+                             checkpoint=Path(args.checkpoint) if args.checkpoint else None, resume=args.resume)
+    except ValueError as exc:
+        print(f"swarm world: {exc}", file=sys.stderr)
+        return 2
+    with world:
         _child_signals(world)
         world.run()
         return 3 if world.counters["stalls"] else 0
@@ -132,9 +138,13 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         print(f"swarm agent: --id {args.id}: the scenario has agents 0..{sc.n_agents - 1}", file=sys.stderr)
         return 2
     with AgentProcess(sc, agent_id=args.id, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
-                      clock=args.clock or sc.runtime.clock) as agent:
+                      clock=args.clock or sc.runtime.clock, rejoin=args.rejoin) as agent:
         _child_signals(agent)
-        agent.run()
+        try:
+            agent.run()
+        except ValueError as exc:
+            print(f"swarm agent: {exc}", file=sys.stderr)
+            return 2
         return 3 if agent.counters["stalls"] else 0
 
 
@@ -256,6 +266,11 @@ def _build_parser() -> argparse.ArgumentParser:
         s.add_argument("scenario")
         if name == "agent":
             s.add_argument("--id", type=int, required=True, help="agent index, 0..N-1")
+            s.add_argument("--rejoin", action="store_true",
+                           help="join a run under way (realtime): no start signal; aux re-initialised (README)")
+        else:
+            s.add_argument("--checkpoint", metavar="PATH", help="write the world's state here a few times a second")
+            s.add_argument("--resume", action="store_true", help="resume a realtime run from --checkpoint")
         s.add_argument("--run-id", required=True)
         s.add_argument("--clock", choices=["lockstep", "realtime"])
         ZenohOptions.add_cli_args(s)

@@ -11,8 +11,11 @@ fixed speed, a fully actuated body stops), and counts every such tick.
 
 from __future__ import annotations
 
+import math
+import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -27,10 +30,12 @@ from topology import build_schedule
 __all__ = ["WorldProcess", "run_world"]
 
 _C_TOL = 1e-9
+_CHECKPOINT_EVERY_S = 0.2
 
 
 class WorldProcess(Node):
-    def __init__(self, sc: Scenario, *, run_id: str, zenoh_options: ZenohOptions, clock: str) -> None:
+    def __init__(self, sc: Scenario, *, run_id: str, zenoh_options: ZenohOptions, clock: str,
+                 checkpoint: Path | None = None, resume: bool = False) -> None:
         self.clock = clock
         g0, _ = initial_state(sc)
         self.g = g0
@@ -42,6 +47,18 @@ class WorldProcess(Node):
         self._alive = set(range(n))
         self._joined: set[int] = set()
         self.tick = 0
+        self.checkpoint = checkpoint
+        self.resumed = False
+        if resume:
+            if clock != "realtime":
+                raise ValueError("--resume: only a realtime world can resume (a lockstep tick barrier cannot)")
+            if checkpoint is None or not checkpoint.exists():
+                raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+            with np.load(checkpoint) as z:
+                self.tick, self.g, self._alive = int(z["tick"]), z["g"].copy(), {int(k) for k in z["alive"]}
+            self.resumed = True
+        self._last_checkpoint = 0.0
+        self._stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.schedule = build_schedule(sc)
         super().__init__(sc, role="world", index=0, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
@@ -72,6 +89,10 @@ class WorldProcess(Node):
                     return
                 self._cmds[msg.agent] = msg
             else:
+                if msg.tick < self.tick - self._stale_ticks:
+                    # computed from a pose long gone (an agent resuming from a stall works through its backlog)
+                    self.channels["cmd"].rejected[(key, "computed from a stale pose")] += 1
+                    return
                 prev = self._latest.get(msg.agent)
                 if prev is not None and msg.seq <= prev[0].seq:
                     self.counters["commands out of order"] += 1
@@ -119,6 +140,17 @@ class WorldProcess(Node):
         g_next[dead] = self.g[dead]
         self.g = g_next
         self.tick += 1
+        self._maybe_checkpoint(alive)
+
+    def _maybe_checkpoint(self, alive: set[int]) -> None:
+        """A few times a second, the state a restarted world resumes from (written atomically)."""
+        now = time.monotonic()
+        if self.checkpoint is None or now - self._last_checkpoint < _CHECKPOINT_EVERY_S:
+            return
+        self._last_checkpoint = now
+        tmp = self.checkpoint.with_name(self.checkpoint.name + ".tmp.npz")
+        np.savez(tmp, tick=self.tick, g=self.g, alive=np.array(sorted(alive), dtype=np.int64))
+        os.replace(tmp, self.checkpoint)
 
     def run_lockstep(self) -> None:
         sc = self.scenario
@@ -153,7 +185,7 @@ class WorldProcess(Node):
         period = sc.dt_s
         hold = sc.runtime.stale_after_s
         rest = np.broadcast_to(self._act.a, (self.n, self.group.dim))
-        start = time.monotonic()
+        start = time.monotonic() - self.tick * period  # a resumed world keeps the run's tick pacing
         while self.tick < sc.n_steps and not self.stopped.is_set():
             with self._cond:
                 self._alive -= self.schedule.killed_at(self.tick)
@@ -181,6 +213,11 @@ class WorldProcess(Node):
 
     def run(self) -> None:
         peers = [self.keys.alive("coordinator")] + [self.agent_key(k) for k in range(self.n)]
+        if self.resumed:
+            # the run is under way: no start signal will come, and agents that died meanwhile stay gone
+            peers = [self.keys.alive("coordinator")]
+            self.started.set()
+            self.event("resumed", f"from checkpoint tick {self.tick}", t_s=self.tick * self.scenario.dt_s)
         self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
         self.started.wait()
         if not self.stopped.is_set():

@@ -147,7 +147,7 @@ class RuntimeSpec(_Spec):
 
     clock: Literal["lockstep", "realtime"] = "lockstep"
     # realtime: the world holds an agent's last command this long, then applies the rest point of C (u = 0).
-    stale_after_s: float = 0.1
+    stale_after_s: float = 0.25
     # realtime: a neighbour's state older than this (wall clock) is not used.
     neighbour_timeout_s: float = 0.25
     # lockstep: a tick that waits longer than this for a message ends the run with a clear error.

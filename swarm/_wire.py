@@ -195,6 +195,7 @@ class Channel(Generic[M]):
     n_agents: int | None = None
     check: Callable[[M], str | None] | None = None  # semantic check: returns the reason to reject, or None
     secret: bytes | None = None  # the run secret: every message carries an HMAC of (key, body)
+    max_tick: int | None = None  # ticks and sequence numbers beyond this are rejected
     rejected: Counter = field(default_factory=Counter)  # (key, reason) → count
     accepted: int = 0
 
@@ -244,6 +245,10 @@ class Channel(Generic[M]):
                 return self._reject(key, "neighbour id")
         if getattr(msg, "tick", 0) < 0 or getattr(msg, "seq", 0) < 0:
             return self._reject(key, "negative counter")
+        if self.max_tick is not None and (getattr(msg, "tick", 0) > self.max_tick
+                                          or getattr(msg, "seq", 0) > self.max_tick):
+            # one state and one command per tick: a counter beyond the run's length is corrupt or forged
+            return self._reject(key, "counter beyond the run")
         if self.check is not None:
             reason = self.check(msg)
             if reason:
@@ -288,8 +293,8 @@ def run_secret(*, required: bool = True) -> bytes | None:
     return secret
 
 
-def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int,
-                 secret: bytes | None = None) -> dict[str, Channel]:
+def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: bytes | None = None,
+                 n_steps: int | None = None) -> dict[str, Channel]:
     """The decoders a run needs, with its fixed tuple lengths and a pose check (orthogonal rotation, last row)."""
     d, n = group.matrix_dim, group.dim
     d2, algebra_dim = d * d, n
@@ -301,12 +306,13 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int,
             return "invalid pose"
         return None
 
+    last = None if n_steps is None else n_steps + 1
     return {
-        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret),
-        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret),
-        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret),
+        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret, last),
+        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret, last),
+        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret, last),
         "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
-                                    "adjacency": n_agents * n_agents}, None, None, secret),
+                                    "adjacency": n_agents * n_agents}, None, None, secret, last),
         "control": Channel(Control, secret=secret),
         "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents), secret=secret),
         "event": Channel(Event, secret=secret),

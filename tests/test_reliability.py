@@ -1,0 +1,204 @@
+"""Faults survived: crashes, restarts, a slow agent, a dead coordinator (real processes, real zenoh)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+
+from tests import _runs as R
+from tests.test_faults import _Ticks
+from tests.test_runtime import _agent_pid, _Lines, _spawn
+
+SEED = 20261213
+
+
+def _pid_of(run_id: str, role: str) -> int:
+    for pid in R.processes_of(run_id):
+        cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        if role.encode() in cmd and b"coordinator.cli" in cmd:
+            return pid
+    raise AssertionError(f"no {role} process for run {run_id}")
+
+
+def _wait_gone(run_id: str, *, timeout_s: float) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        left = R.processes_of(run_id)
+        if not left:
+            return []
+        time.sleep(0.05)  # polling /proc for process exit: there is nothing to subscribe to
+    return R.processes_of(run_id)
+
+
+def test_killed_agent_leaves_and_the_rest_still_coordinate(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=5, duration_s=10.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-kill")
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(100)
+        os.kill(_agent_pid("rel-kill", 2), signal.SIGKILL)
+        lines.wait_for("agent/2: lost", timeout=5)
+        assert proc.wait(timeout=60) == 0, lines.text()
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    assert not tr.alive[-1, 2] and tr.alive[-1].sum() == 4
+    assert summary["convergence"]["coordinated"]
+    assert summary["uniform_connectivity"]["uniformly_connected"] and summary["uniform_connectivity"]["agents"] == [
+        0, 1, 3, 4]
+
+
+def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=12.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-rejoin")
+    lines = _Lines(proc)
+    ticks = rejoined = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        info = json.loads((out / "run.json").read_text())
+        ticks = _Ticks(sc, info)
+        ticks.wait(150)
+        os.kill(_agent_pid("rel-rejoin", 1), signal.SIGKILL)
+        lines.wait_for("agent/1: lost", timeout=5)
+        ticks.wait(ticks.tick + 50)
+        env = R.env(tmp_path) | {"LIESWARM_SECRET": info["secret"]}
+        rejoined = subprocess.Popen(R.swarm_cmd("agent", "--id", "1", "--rejoin", str(out / "scenario.toml"),
+                                                "--run-id", "rel-rejoin", "--clock", "realtime",
+                                                "-e", info["endpoint"], "-l", "tcp/127.0.0.1:0"),
+                                    env=env, cwd=R.ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lines.wait_for("agent/1: rejoined: at tick", timeout=30)
+        assert proc.wait(timeout=60) == 0, lines.text()
+        assert rejoined.wait(timeout=30) == 0, rejoined.stdout.read()
+    finally:
+        for p in (proc, rejoined):
+            if p is not None and p.poll() is None:
+                p.kill()
+        if ticks:
+            ticks.close()
+    tr, summary = R.load(out)
+    assert tr.alive[-1].all()  # agent 1 is back in the run
+    gone = np.flatnonzero(~tr.alive[:, 1])
+    assert len(gone) > 10  # it was out for a while
+    assert "adopted agent" in next(e["text"] for e in summary["events"] if e["kind"] == "rejoined" and "tick" in
+                                   e["text"])
+    assert summary["convergence"]["coordinated"], summary["convergence"]
+
+
+def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=8.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-world")
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(200)
+        os.kill(_pid_of("rel-world", "world"), signal.SIGKILL)
+        lines.wait_for("world restarted from its checkpoint", timeout=10)
+        lines.wait_for("world: resumed: from checkpoint tick", timeout=30)
+        assert proc.wait(timeout=60) == 0, lines.text()
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert summary["ticks"] == sc.n_steps
+    assert summary["convergence"]["coordinated"]
+    assert _wait_gone("rel-world", timeout_s=5) == []
+
+
+def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=10.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop")
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(100)
+        pid = _agent_pid("rel-stop", 1)
+        os.kill(pid, signal.SIGSTOP)
+        t_stop = ticks.tick
+        ticks.wait(t_stop + 200)  # two seconds of the world's clock
+        os.kill(pid, signal.SIGCONT)
+        assert proc.wait(timeout=60) == 0, lines.text()
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    world = summary["counters"]["world"]
+    assert world.get("stale command ticks", 0) > 100  # the world stopped trusting agent 1's command
+    too_old = sum(summary["counters"][f"agent/{k}"].get("neighbour states too old", 0) for k in (0, 2, 3))
+    assert too_old > 0
+    # The pause, read from the data (the test's own view of the ticks may lag on a loaded machine): the longest
+    # stretch of ticks in which agent 1 computed no command. Two seconds at 100 Hz, minus catch-up.
+    computed = tr.adjacency[:, 1].sum(axis=1) > 0
+    gaps = np.flatnonzero(np.diff(np.r_[1, computed.astype(int), 1]))
+    starts, ends = gaps[::2], gaps[1::2]
+    i = int(np.argmax(ends - starts))
+    a, b = int(starts[i]), int(ends[i])
+    print(f"SIGSTOP seen from tick ≈ {t_stop}; agent 1 silent over ticks {a}..{b}")
+    assert b - a >= 150
+    # once its last state was older than neighbour_timeout_s (0.25 s), nobody used it
+    assert tr.adjacency[a + 60 : b, [0, 2, 3], 1].sum() == 0
+    assert summary["convergence"]["coordinated"]
+
+
+def test_stopped_agent_stalls_lockstep_with_a_clear_message_not_a_hang(tmp_path):
+    import msgspec
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=30.0, seed=SEED)
+    sc = msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime, stall_timeout_s=1.5))
+    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "rel-stall")
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(50)
+        os.kill(_agent_pid("rel-stall", 2), signal.SIGSTOP)
+        t0 = time.monotonic()
+        assert proc.wait(timeout=30) == 3, lines.text()
+        print(f"lockstep stall reported and run ended {time.monotonic() - t0:.1f} s after SIGSTOP")
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert "within 1.5 s" in summary["failure"] and "[2]" in summary["failure"], summary["failure"]
+    assert _wait_gone("rel-stall", timeout_s=10) == []
+
+
+def test_dead_coordinator_makes_everyone_stop(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=60.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-coord")
+    lines = _Lines(proc)
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        proc.kill()  # SIGKILL: no clean stop message, only the liveliness token going away
+        proc.wait()
+        left = _wait_gone("rel-coord", timeout_s=10)
+        assert left == [], f"processes still running after the coordinator died: {left}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in R.processes_of("rel-coord"):
+            os.kill(pid, signal.SIGKILL)
+    for k in range(4):
+        log = (out / "logs" / f"agent-{k}.log").read_text()
+        assert "Traceback" not in log, log
