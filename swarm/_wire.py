@@ -196,6 +196,7 @@ class Channel(Generic[M]):
     check: Callable[[M], str | None] | None = None  # semantic check: returns the reason to reject, or None
     secret: bytes | None = None  # the run secret: every message carries an HMAC of (key, body)
     max_tick: int | None = None  # ticks and sequence numbers beyond this are rejected
+    key_agent: int | None = None  # the key segment (from the end) that names the sender: must match msg.agent
     rejected: Counter = field(default_factory=Counter)  # (key, reason) → count
     accepted: int = 0
 
@@ -249,6 +250,9 @@ class Channel(Generic[M]):
                                           or getattr(msg, "seq", 0) > self.max_tick):
             # one state and one command per tick: a counter beyond the run's length is corrupt or forged
             return self._reject(key, "counter beyond the run")
+        if self.key_agent is not None and key and getattr(msg, "agent", None) is not None:
+            if Keys.last_segment_int(key, from_end=self.key_agent) != msg.agent:
+                return self._reject(key, "agent id does not match key")
         if self.check is not None:
             reason = self.check(msg)
             if reason:
@@ -308,9 +312,10 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
 
     last = None if n_steps is None else n_steps + 1
     return {
-        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret, last),
-        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret, last),
-        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret, last),
+        "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret, last, key_agent=1),  # world/pose/<k>
+        "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret, last,
+                         key_agent=2),  # agent/<k>/state
+        "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret, last, key_agent=2),  # agent/<k>/cmd
         "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
                                     "adjacency": n_agents * n_agents}, None, None, secret, last),
         "control": Channel(Control, secret=secret),
