@@ -197,9 +197,10 @@ class AgentProcess(Node):
     def _up(self, tick: int) -> set[int]:
         """In-neighbours whose link to k is up at `tick`: schedule (with scripted events), minus live faults."""
         edges = self.schedule.edges_at(tick, dt_s=self.scenario.dt_s)
+        sources = edges[edges[:, 1] == self.k, 0] if len(edges) else edges
         with self._cond:
             self.faults.expire(tick)
-            return {int(j) for j, k in edges if k == self.k and not self.faults.is_down(int(j), self.k)}
+            return {int(j) for j in sources if not self.faults.is_down(int(j), self.k)}
 
     def _receive(self, pose: Pose):
         g_k = np.asarray(pose.g).reshape(self.group.matrix_dim, self.group.matrix_dim)
@@ -275,10 +276,18 @@ class AgentProcess(Node):
             self._publish_state(pose)
             now = wall_ns()
             up = self._up(pose.tick)
-            fresh = [s for j, (s, t_rx) in sorted(latest.items())
-                     if j in up and (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and j not in self._dead]
-            self.counters["neighbour states too old"] += sum(
-                1 for j, (_, t_rx) in latest.items() if j in up and (now - t_rx) / 1e9 > rt.neighbour_timeout_s)
+            # Fresh: received recently AND recent in sim time. The second matters after a stall, when a
+            # neighbour's queued old states arrive all at once and look new by their receive time.
+            max_age_ticks = rt.neighbour_timeout_s / self.scenario.dt_s
+            fresh, too_old = [], 0
+            for j, (st, t_rx) in sorted(latest.items()):
+                if j not in up or j in self._dead:
+                    continue
+                if (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and pose.tick - st.tick <= max_age_ticks:
+                    fresh.append(st)
+                else:
+                    too_old += 1
+            self.counters["neighbour states too old"] += too_old
             self._cmd_pub.put(self.channels["cmd"].encode(self._step_realtime(pose, fresh), key=self._cmd_key))
             self.counters["commands sent"] += 1
             next_t += period

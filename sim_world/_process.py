@@ -31,6 +31,7 @@ __all__ = ["WorldProcess", "run_world"]
 
 _C_TOL = 1e-9
 _CHECKPOINT_EVERY_S = 0.2
+_REBASE_AFTER_PERIODS = 5
 
 
 class WorldProcess(Node):
@@ -190,8 +191,20 @@ class WorldProcess(Node):
             with self._cond:
                 self._alive -= self.schedule.killed_at(self.tick)
                 alive = set(self._alive)
-                latest = dict(self._latest)
             self._publish_poses(alive)
+            # The agents have the rest of the period to answer pose(t); their answers drive [t, t + 1), as in
+            # lockstep, when they keep up.
+            delay = start + (self.tick + 1) * period - time.monotonic()
+            if delay > 0:
+                self.stopped.wait(delay)
+            else:
+                self.counters["deadline misses"] += 1
+                if delay < -_REBASE_AFTER_PERIODS * period:
+                    # far behind (a starved host): pace from now on instead of bursting to catch up
+                    start = time.monotonic() - (self.tick + 1) * period
+                    self.counters["schedule re-based"] += 1
+            with self._cond:
+                latest = dict(self._latest)
             now = time.monotonic()
             xi = np.array(rest, dtype=float)
             used: dict[int, tuple[int, ...]] = {}
@@ -204,11 +217,6 @@ class WorldProcess(Node):
                 xi[k] = got[0].xi
                 used[k] = got[0].used  # the applied command carries j's information into this tick
             self._advance(xi, alive, used)
-            delay = start + self.tick * period - time.monotonic()
-            if delay > 0:
-                self.stopped.wait(delay)
-            else:
-                self.counters["deadline misses"] += 1
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run(self) -> None:

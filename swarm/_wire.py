@@ -303,10 +303,27 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
     d, n = group.matrix_dim, group.dim
     d2, algebra_dim = d * d, n
 
+    k = group.space_dim
+    eye = np.eye(k)
+    bottom = np.eye(d)[-1] if d > k else None
+
     def pose_ok(msg) -> str | None:
-        try:
-            group.validate(np.asarray(msg.g, dtype=float).reshape(d, d))
-        except ValueError:
+        # LieGroup.validate, specialised to one matrix: it runs for every pose and state received (~5 µs, not
+        # the ~85 µs of the general batched checks); finiteness was checked already
+        g = np.asarray(msg.g).reshape(d, d)
+        if k:
+            R = g[:k, :k]
+            if np.abs(R @ R.T - eye).max() > 1e-6:
+                return "invalid pose"
+            if k == 3:
+                det = (R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+                       - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+                       + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))
+            else:
+                det = R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0]
+            if det < 0:
+                return "invalid pose"
+        if bottom is not None and np.abs(g[-1] - bottom).max() > 1e-6:
             return "invalid pose"
         return None
 

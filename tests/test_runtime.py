@@ -100,9 +100,9 @@ def test_lockstep_equals_reference_through_a_router(tmp_path):
 
 
 REALTIME = [  # one per group, each coordinating within a few seconds of wall time
-    ("tc-biinvariant-so3-ring", {"duration_s": 10.0}),
-    ("tc-biinvariant-se2-ring", {"duration_s": 10.0}),
-    ("tc-general-se3-ring", {"duration_s": 14.0}),
+    ("tc-biinvariant-so3-ring", {"duration_s": 14.0}),
+    ("tc-biinvariant-se2-ring", {"duration_s": 14.0}),
+    ("tc-general-se3-ring", {"duration_s": 18.0}),
 ]
 
 

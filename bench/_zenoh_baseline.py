@@ -1,0 +1,321 @@
+"""Bare zenoh publish/subscribe with the message pattern of a realtime lieswarm run, and nothing else.
+
+`python bench/_zenoh_baseline.py recorder SCENARIO.toml --run-id ID --out DIR` plays the coordinator's part
+(the seed endpoint; subscribes to every state and to the world tick, and decodes them), spawns one `world`
+and N `agent` processes of this same script in its own process group, starts them together once every
+one is ready and stops them when the world has run the scenario's ticks. Per tick, as in lieswarm:
+
+* the world publishes one `Pose` per agent (drop, express) and one batched `WorldTick` (block);
+* each agent publishes one `State` (drop, express) to its out-neighbours' subscriptions (the scenario's
+  graph, by the same `topology.build_schedule`) and one `Cmd` to the world (block, express);
+* message sizes are those of the scenario's group and law (d·d pose, n-vector velocity, m auxiliary);
+* the zenoh topology is the same: peers meshed by gossip from one seed endpoint, multicast scouting off.
+
+There is no law, no integration and no validation beyond msgspec's typed decode: this is the floor of what
+the transport and the serialisation cost. Each process writes `DIR/<name>.json` with its counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: make the project importable
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the project, not bench/
+
+import msgspec
+import zenoh
+
+from swarm._wire import AnyMsg, Cmd, Control, Keys, Pose, State, WorldTick
+from swarm.scenario import Scenario, load_scenario
+from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, declare_token, open_session
+from topology import build_schedule
+
+_LATENCY_SAMPLES = 4000
+
+
+class _Proc:
+    def __init__(self, sc: Scenario, *, role: str, index: int, run_id: str, opts: ZenohOptions) -> None:
+        self.sc, self.role, self.index = sc, role, index
+        self.keys = Keys(run_id)
+        G = sc.lie_group()
+        self.d, self.n_alg, self.m = G.matrix_dim, G.dim, sc.build_law().aux_dim
+        union = build_schedule(sc).union()
+        self.edges = sorted({(int(j), int(k)) for j, k in union})
+        self.decoder = msgspec.msgpack.Decoder(AnyMsg)
+        self.encoder = msgspec.msgpack.Encoder()
+        self.cond = threading.Condition()
+        self.started = threading.Event()
+        self.stopped = threading.Event()
+        self.counters: dict[str, int] = {}
+        self.session = open_session(opts)
+        self._tokens: list = []
+        self._subs = [self.session.declare_subscriber(self.keys.control("run"), self._on_control)]
+        self._watcher = LivelinessWatcher(self.session, self.keys.alive_all())
+
+    def count(self, what: str, n: int = 1) -> None:
+        self.counters[what] = self.counters.get(what, 0) + n
+
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        msg = self.decoder.decode(sample.payload.to_bytes())
+        if isinstance(msg, Control):
+            if msg.command == "start":
+                self.started.set()
+            elif msg.command in ("stop", "done"):
+                self.on_control(msg.command)
+
+    def on_control(self, command: str) -> None:
+        if command == "stop":
+            self.stopped.set()
+            self.started.set()
+            with self.cond:
+                self.cond.notify_all()
+
+    def control(self, command: str) -> None:
+        msg = Control(v=1, command=command, t_wall_ns=time.time_ns())
+        self.session.put(self.keys.control("run"), self.encoder.encode(msg),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def announce(self, peers: list[str], timeout_s: float) -> None:
+        """Subscribers first, then `alive`; once the peers' tokens are seen, `ready` (lieswarm's handshake)."""
+        self._tokens.append(declare_token(self.session, self.keys.alive(self.role, self.index)))
+        self._watcher.wait_alive(peers, timeout=timeout_s)
+        self._tokens.append(declare_token(self.session, self.keys.alive(f"{self.role}-ready", self.index)))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        for t in self._tokens:
+            t.undeclare()
+        self._watcher.close()
+        self.session.close()
+
+
+class _World(_Proc):
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        n = self.sc.n_agents
+        self._latest: dict[int, tuple[Cmd, float]] = {}
+        self._pose_pubs = [declare_publisher(self.session, self.keys.pose(k), congestion="drop", express=True)
+                           for k in range(n)]
+        self._tick_pub = declare_publisher(self.session, self.keys.world_tick, congestion="block")
+        self._subs.append(self.session.declare_subscriber(self.keys.cmd("*"), self._on_cmd))
+        d2 = self.d * self.d
+        eye = tuple(1.0 if i % (self.d + 1) == 0 else 0.0 for i in range(d2))
+        self.g = [tuple(x + 1e-3 * k if i % (self.d + 1) else x for i, x in enumerate(eye)) for k in range(n)]
+        self.ticks = 0
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        msg = self.decoder.decode(sample.payload.to_bytes())
+        if isinstance(msg, Cmd):
+            with self.cond:
+                self._latest[msg.agent] = (msg, time.monotonic())
+            self.count("commands received")
+
+    def run(self) -> None:
+        sc, n = self.sc, self.sc.n_agents
+        self.announce([self.keys.alive("recorder")] + [self.keys.alive("agent", k) for k in range(n)],
+                      sc.runtime.startup_timeout_s)
+        self.started.wait()
+        period = sc.dt_s
+        start = time.monotonic()
+        zero_xi = (0.0,) * self.n_alg
+        while self.ticks < sc.n_steps and not self.stopped.is_set():
+            with self.cond:
+                latest = dict(self._latest)
+            t_s = self.ticks * period
+            for k in range(n):
+                self._pose_pubs[k].put(self.encoder.encode(Pose(v=1, agent=k, tick=self.ticks, t_s=t_s, g=self.g[k])))
+            now = time.monotonic()
+            xi: list[float] = []
+            adjacency = [0] * (n * n)
+            for k in range(n):
+                got = latest.get(k)
+                if got is None or now - got[1] > sc.runtime.stale_after_s:
+                    self.count("stale command ticks")
+                    xi.extend(zero_xi)
+                    continue
+                xi.extend(got[0].xi)
+                for j in got[0].used:
+                    adjacency[k * n + j] = 1
+            tick = WorldTick(v=1, tick=self.ticks, t_s=t_s, g=tuple(x for gk in self.g for x in gk), xi=tuple(xi),
+                             alive=tuple(range(n)), adjacency=tuple(adjacency))
+            self._tick_pub.put(self.encoder.encode(tick))
+            self.ticks += 1
+            delay = start + self.ticks * period - time.monotonic()
+            if delay > 0:
+                self.stopped.wait(delay)
+            else:
+                self.count("deadline misses")
+        self.wall_s = time.monotonic() - start
+        self.control("done")
+        self.stopped.wait()
+
+    def result(self) -> dict:
+        return {"ticks": self.ticks, "run_wall_s": self.wall_s, "counters": self.counters}
+
+
+class _Agent(_Proc):
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        k = self.index
+        self.in_nb = sorted({j for j, kk in self.edges if kk == k})
+        self.out_nb = sorted({kk for j, kk in self.edges if j == k})
+        self._poses: dict[int, Pose] = {}
+        self._latest: dict[int, tuple[State, int]] = {}
+        self.latencies_ms: list[float] = []
+        self._state_pub = declare_publisher(self.session, self.keys.state(k), congestion="drop", express=True)
+        self._cmd_pub = declare_publisher(self.session, self.keys.cmd(k), congestion="block", express=True)
+        self._subs.append(self.session.declare_subscriber(self.keys.pose(k), self._on_pose))
+        self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_nb]
+        self.aux = tuple(0.1 * (i + 1) for i in range(self.m))
+        self.xi = tuple(0.01 * (i + 1) for i in range(self.n_alg))
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        msg = self.decoder.decode(sample.payload.to_bytes())
+        if isinstance(msg, Pose):
+            with self.cond:
+                self._poses[msg.tick] = msg
+                self.cond.notify_all()
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        msg = self.decoder.decode(sample.payload.to_bytes())
+        if not isinstance(msg, State):
+            return
+        now = time.time_ns()
+        with self.cond:
+            if len(self.latencies_ms) < _LATENCY_SAMPLES:
+                self.latencies_ms.append((now - msg.stamp_ns) / 1e6)
+            self._latest[msg.agent] = (msg, now)
+            self.count("states received")
+
+    def run(self) -> None:
+        sc = self.sc
+        peers = [self.keys.alive("world"), self.keys.alive("recorder")]
+        peers += [self.keys.alive("agent", j) for j in sorted(set(self.in_nb) | set(self.out_nb))]
+        self.announce(peers, sc.runtime.startup_timeout_s)
+        self.started.wait()
+        period = sc.dt_s
+        timeout_ns = sc.runtime.neighbour_timeout_s * 1e9
+        next_t = time.monotonic()
+        seq = 0
+        while not self.stopped.is_set():
+            with self.cond:
+                if not self._poses:
+                    self.cond.wait(timeout=period)
+                    continue
+                pose = self._poses[max(self._poses)]
+                self._poses.clear()
+                latest = dict(self._latest)
+            state = State(v=1, agent=self.index, tick=pose.tick, t_s=pose.t_s, stamp_ns=time.time_ns(), seq=seq,
+                          g=pose.g, aux=self.aux, xi=self.xi)
+            seq += 1
+            self._state_pub.put(self.encoder.encode(state))
+            now = time.time_ns()
+            used = tuple(j for j, (_, t_rx) in sorted(latest.items()) if now - t_rx <= timeout_ns)
+            cmd = Cmd(v=1, agent=self.index, tick=pose.tick, seq=pose.tick, xi=self.xi, used=used)
+            self._cmd_pub.put(self.encoder.encode(cmd))
+            self.count("commands sent")
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self.stopped.wait(delay)
+            else:
+                self.count("deadline misses")
+                next_t = time.monotonic()
+
+    def result(self) -> dict:
+        return {"counters": self.counters, "latency_ms": self.latencies_ms}
+
+
+class _Recorder(_Proc):
+    """The seed peer; decodes every state and tick like lieswarm's coordinator, and runs the others."""
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.done = threading.Event()
+        self._subs.append(self.session.declare_subscriber(self.keys.world_tick, self._on_msg))
+        self._subs.append(self.session.declare_subscriber(self.keys.state("*"), self._on_msg))
+
+    def _on_msg(self, sample: zenoh.Sample) -> None:
+        msg = self.decoder.decode(sample.payload.to_bytes())
+        with self.cond:
+            self.count("ticks recorded" if isinstance(msg, WorldTick) else "states recorded")
+
+    def on_control(self, command: str) -> None:
+        if command == "done":
+            self.done.set()
+        super().on_control(command)
+
+    def run(self, scenario_path: str, seed: str, out: Path, run_id: str) -> int:
+        sc, n = self.sc, self.sc.n_agents
+        self.announce([], 1.0)
+        script = str(Path(__file__).resolve())
+        common = [scenario_path, "--run-id", run_id, "--out", str(out), "--connect", seed]
+        cmds = {"world": [sys.executable, script, "world", *common]}
+        for k in range(n):
+            cmds[f"agent-{k}"] = [sys.executable, script, "agent", *common, "--id", str(k)]
+        # Same process group as this recorder: whoever launched it can end everything with one killpg.
+        procs = {name: subprocess.Popen(cmd, stdin=subprocess.DEVNULL) for name, cmd in cmds.items()}
+        try:
+            ready = [self.keys.alive("world-ready")] + [self.keys.alive("agent-ready", k) for k in range(n)]
+            self._watcher.wait_alive(ready, timeout=sc.runtime.startup_timeout_s)
+            self.control("start")
+            print("START", flush=True)
+            while not self.done.wait(0.5):
+                dead = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
+                if dead:
+                    raise RuntimeError(f"baseline process(es) exited early: {dead}")
+            print("END", flush=True)
+        finally:
+            self.control("stop")
+            codes = {}
+            for name, p in procs.items():
+                try:
+                    codes[name] = p.wait(timeout=20.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    codes[name] = p.wait()
+        (out / "recorder.json").write_text(json.dumps({"counters": self.counters, "exit_codes": codes}))
+        return 0 if all(c == 0 for c in codes.values()) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("role", choices=["recorder", "world", "agent"])
+    p.add_argument("scenario")
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--id", type=int, default=0)
+    p.add_argument("--connect", help="seed endpoint (world, agent)")
+    p.add_argument("--listen", help="seed endpoint (recorder)")
+    args = p.parse_args(argv)
+    sc = load_scenario(args.scenario)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.role == "recorder":
+        opts = ZenohOptions(mode="peer", listen=[args.listen])
+        rec = _Recorder(sc, role="recorder", index=0, run_id=args.run_id, opts=opts)
+        try:
+            return rec.run(args.scenario, args.listen, out, args.run_id)
+        finally:
+            rec.close()
+    opts = ZenohOptions(mode="peer", connect=[args.connect], listen=["tcp/127.0.0.1:0"])
+    cls = _World if args.role == "world" else _Agent
+    proc = cls(sc, role=args.role, index=args.id, run_id=args.run_id, opts=opts)
+    try:
+        proc.run()
+        name = "world" if args.role == "world" else f"agent-{args.id}"
+        (out / f"{name}.json").write_text(json.dumps(proc.result()))
+    finally:
+        proc.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
