@@ -83,6 +83,7 @@ class ZenohOptions:
     # Raw config entries applied last, e.g. {"transport/link/tx/lease": 3000}; left out of
     # the hash (dicts are unhashable) but still compared.
     extra: dict[str, Any] = field(default_factory=dict, hash=False)
+    config_file: str | None = None  # a zenoh JSON5 config file underneath (TLS, site settings)
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -120,6 +121,10 @@ class ZenohOptions:
             help="enable UDP multicast discovery",
         )
         parser.set_defaults(zenoh_multicast_scouting=False)
+        group.add_argument(
+            "--zenoh-config", dest="zenoh_config", metavar="FILE",
+            help="a zenoh JSON5 config file underneath these flags (TLS certificates, site settings)",
+        )
         return parser
 
     @classmethod
@@ -129,6 +134,7 @@ class ZenohOptions:
             connect=ns.zenoh_connect,
             listen=ns.zenoh_listen,
             multicast_scouting=ns.zenoh_multicast_scouting,
+            config_file=getattr(ns, "zenoh_config", None),
         )
 
 
@@ -157,10 +163,30 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
     conf["connect"]["retry"] = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
     if opts.timestamping:
         conf["timestamping"] = {"enabled": {"router": True, "peer": True, "client": True}}
-    config = zenoh.Config.from_json5(json.dumps(conf))
+    if opts.config_file is None:
+        config = zenoh.Config.from_json5(json.dumps(conf))
+    else:
+        # A zenoh config file (TLS certificates, site settings) is the base; this process's own flags go on
+        # top, and empty endpoint lists leave the file's endpoints alone.
+        config = zenoh.Config.from_file(str(opts.config_file))
+        if not opts.connect:
+            conf.pop("connect")
+        for key, value in _flatten(conf):
+            config.insert_json5(key, json.dumps(value))
     for key, value in opts.extra.items():
         config.insert_json5(key, json.dumps(value))
     return config
+
+
+def _flatten(conf: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for key, value in conf.items():
+        path = f"{prefix}/{key}" if prefix else key
+        if isinstance(value, dict) and key not in ("autoconnect", "enabled", "retry"):
+            out += _flatten(value, path)
+        else:
+            out.append((path, value))
+    return out
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
