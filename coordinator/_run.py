@@ -16,7 +16,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import zenoh
 from swarm._node import Node, publish_control
 from swarm.metrics import e_lic, e_ric
 from swarm.report import convergence_report
-from swarm.scenario import Scenario
+from swarm.scenario import Scenario, initial_state
 from swarm.trajectory import Trajectory
 from swarm.transport import ZenohOptions, free_tcp_endpoint
 from swarm.wire import SECRET_ENV, new_secret
@@ -54,15 +53,23 @@ class RunResult:
 class _Collector:
     """The coordinator's view of the run, filled from zenoh callbacks."""
 
-    def __init__(self, node: Node, sc: Scenario, *, echo) -> None:
+    def __init__(self, node: Node, sc: Scenario, *, echo, realtime: bool = False) -> None:
+        self.realtime = realtime
         self.node, self.sc, self.echo = node, sc, echo
         G = sc.lie_group()
         self.d, self.n_alg, self.m = G.matrix_dim, G.dim, node.law.aux_dim
         self.lock = threading.Lock()
-        self.ticks: dict[int, object] = {}
-        self.aux: dict[int, dict[int, tuple]] = defaultdict(dict)
-        # tick → agent → in-neighbours whose state went into the command the agent computed at that tick
-        self.used: dict[int, dict[int, tuple[int, ...]]] = defaultdict(dict)
+        # Preallocated for the whole run: a long run's memory must not grow with Python objects per message.
+        T, n = sc.n_steps, sc.n_agents
+        self._have = np.zeros(T, dtype=bool)
+        self._g = np.zeros((T, n, self.d, self.d))
+        self._xi = np.zeros((T, n, self.n_alg))
+        self._alive = np.zeros((T, n), dtype=bool)
+        self._aux = np.full((T, n, self.m), np.nan)
+        # a[t, k, j] = 1: j's state went into the command k computed at its tick t
+        self._adj = np.zeros((T, n, n), dtype=np.uint8)
+        self.latest_tick = -1
+        self.n_ticks = 0
         self.events: list[dict] = []
         self.counters: dict[str, dict] = {}
         self.done = threading.Event()
@@ -86,8 +93,17 @@ class _Collector:
         msg = self.node.channels["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is None:
             return
+        t, n = msg.tick, self.sc.n_agents
+        if t >= self.sc.n_steps:
+            return
         with self.lock:
-            self.ticks[msg.tick] = msg
+            self.n_ticks += not self._have[t]
+            self._have[t] = True
+            self._g[t] = np.asarray(msg.g).reshape(n, self.d, self.d)
+            self._xi[t] = np.asarray(msg.xi).reshape(n, self.n_alg)
+            self._alive[t] = False
+            self._alive[t, list(msg.alive)] = True
+            self.latest_tick = max(self.latest_tick, t)
             self.n_messages += 1
         if msg.tick >= self.sc.n_steps - 1:
             self.done.set()
@@ -96,8 +112,10 @@ class _Collector:
         msg = self.node.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is None:
             return
+        if msg.tick >= self.sc.n_steps:
+            return
         with self.lock:
-            self.aux[msg.tick][msg.agent] = msg.aux
+            self._aux[msg.tick, msg.agent] = msg.aux
             self.n_messages += 1
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -106,10 +124,10 @@ class _Collector:
         if msg is None or key != self.node.keys.cmd(msg.agent):
             return
         with self.lock:
-            latest = max(self.ticks) if self.ticks else 0
-            if msg.tick < latest - self.stale_ticks:
-                return  # the world rejects it too: computed from a pose long gone
-            self.used[msg.tick][msg.agent] = msg.used
+            if msg.tick >= self.sc.n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
+                return  # realtime: the world rejects it too, computed from a pose long gone
+            self._adj[msg.tick, msg.agent] = 0
+            self._adj[msg.tick, msg.agent, list(msg.used)] = 1
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         msg = self.node.channels["event"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -155,17 +173,16 @@ class _Collector:
 
     def latest_t(self) -> float | None:
         with self.lock:
-            return max(self.ticks) * self.sc.dt_s if self.ticks else None
+            return self.latest_tick * self.sc.dt_s if self.latest_tick >= 0 else None
 
     def current_error(self) -> tuple[str, float] | None:
         with self.lock:
-            if not self.ticks:
+            if self.latest_tick < 0:
                 return None
-            msg = self.ticks[max(self.ticks)]
+            keep = self._alive[self.latest_tick]
+            g = self._g[self.latest_tick][keep][None].copy()
+            xi = self._xi[self.latest_tick][keep][None].copy()
         G = self.sc.lie_group()
-        n = self.sc.n_agents
-        g = np.asarray(msg.g).reshape(1, n, self.d, self.d)
-        xi = np.asarray(msg.xi).reshape(1, n, self.n_alg)
         target = self.node.law.target
         if target == "RIC":
             return "E_RIC", float(e_ric(G, xi)[0])
@@ -175,33 +192,23 @@ class _Collector:
         return f"E_{target}", e
 
     def trajectory(self) -> Trajectory:
-        sc, n, d = self.sc, self.sc.n_agents, self.d
+        sc = self.sc
         with self.lock:
-            ticks = sorted(self.ticks)
-            T = len(ticks)
-            g = np.zeros((T, n, d, d))
-            xi = np.zeros((T, n, self.n_alg))
-            adj = np.zeros((T, n, n), dtype=np.uint8)
-            aux = np.full((T, n, self.m), np.nan)
-            alive = np.zeros((T, n), dtype=bool)
-            for i, t in enumerate(ticks):
-                msg = self.ticks[t]
-                alive[i, list(msg.alive)] = True
-                g[i] = np.asarray(msg.g).reshape(n, d, d)
-                xi[i] = np.asarray(msg.xi).reshape(n, self.n_alg)
-                # the delivered adjacency in the agents' own ticks: exact also in realtime, where the world
-                # applies a command one or a few physics ticks after it was computed
-                for k, js in self.used.get(t, {}).items():
-                    adj[i, k, list(js)] = 1
-                for k, a in self.aux.get(t, {}).items():
-                    aux[i, k] = a
-        # realtime: a tick may pass without a fresh state from a live agent; carry its last one forward
-        for i in range(1, T):
+            ticks = np.flatnonzero(self._have)
+            g, xi, adj = self._g[ticks], self._xi[ticks], self._adj[ticks]
+            aux, alive = self._aux[ticks], self._alive[ticks]
+        # realtime: a tick may pass without a fresh state from a live agent; carry its last one forward, from
+        # the scenario's initial value (what every agent starts with) at tick 0
+        if len(ticks) and ticks[0] == 0:
+            _, aux0 = initial_state(sc, self.node.law)
+            gap = np.isnan(aux[0]) & alive[0][:, None]
+            aux[0][gap] = aux0[gap]
+        for i in range(1, len(ticks)):
             gap = np.isnan(aux[i]) & alive[i][:, None]
             aux[i][gap] = aux[i - 1][gap]
         aux[~alive] = np.nan
         law = self.node.law
-        return Trajectory(t=np.asarray(ticks, dtype=float) * sc.dt_s, g=g, xi=xi, aux=aux, adjacency=adj,
+        return Trajectory(t=ticks.astype(float) * sc.dt_s, g=g, xi=xi, aux=aux, adjacency=adj,
                           group=sc.group, law=law.name, dt_s=sc.dt_s, aux_labels=tuple(law.aux_labels),
                           scenario_toml=sc.to_toml(), alive=alive)
 
@@ -256,8 +263,9 @@ def _percentiles(samples: list[float]) -> dict:
 
 def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = None, topology: str = "peer",
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
-              show_status: bool = True,
-              extra_env: dict | None = None) -> RunResult:
+              external: bool = False, show_status: bool = True,
+              extra_env: dict | None = None, view: bool = False, ghost: bool = True,
+              record: bool = True) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -268,9 +276,18 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     (out / "logs").mkdir(parents=True, exist_ok=True)
     scenario_path = out / "scenario.toml"
     scenario_path.write_text(sc.to_toml())
-    seed_endpoint = listen or free_tcp_endpoint()
     join = list(connect or ())  # an existing zenoh network this run joins (other runs, a site router)
-    if topology == "router":
+    if external and run_id is None:
+        raise ValueError("--external: give the --run-id the world and agents were started with")
+    if external and not (join or listen):
+        raise ValueError("--external: give the zenoh endpoint the world and agents use (-e or --listen)")
+    if external and SECRET_ENV not in os.environ:
+        raise ValueError(f"--external: set ${SECRET_ENV} to the secret the world and agents were given")
+    seed_endpoint = listen or (join[0] if external else free_tcp_endpoint())
+    if external and not listen:
+        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join)
+        child_z = []
+    elif topology == "router":
         own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join)
         child_z = ["-m", "client", "-e", seed_endpoint]
     else:
@@ -292,8 +309,16 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     secret_hex = os.environ[SECRET_ENV] if SECRET_ENV in os.environ else new_secret()  # "" turns auth off
     node = Node(sc, role="coordinator", index=0, run_id=run_id, zenoh_options=own,
                 secret=bytes.fromhex(secret_hex) if secret_hex else None)
-    collector = _Collector(node, sc, echo=status.echo)
+    collector = _Collector(node, sc, echo=status.echo, realtime=clock == "realtime")
     node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
+    # -- recording (coordinator/_recorder.py): its own subscribers on this session, from before any child starts
+    recorder = None
+    if record:
+        from coordinator._recorder import attach_recorder
+
+        recorder = attach_recorder(node, sc, out / "recording.rrd", run_id=run_id, view=view, ghost=ghost,
+                                   echo=status.echo)
+    # -- end recording
     exit_code = EXIT_OK
     failure = ""
     def on_fault(query: zenoh.Query) -> None:
@@ -330,6 +355,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         for k in range(sc.n_agents):
             cmds[f"agent-{k}"] = [*base, "agent", "--id", str(k), *common]
         for name, cmd in cmds.items():
+            if external:
+                break  # the world and the agents were started elsewhere (other hosts, compose services)
             log = open(out / "logs" / f"{name}.log", "wb")
             logs.append(log)
             procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -365,7 +392,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             if interrupted.is_set():
                 failure = "interrupted"
                 break
-            world_code = procs["world"].poll()
+            world_code = procs["world"].poll() if "world" in procs else None
             if collector.world_lost.is_set() or world_code is not None:
                 # Realtime: the world is restarted from its last checkpoint (the agents held their commands
                 # meanwhile: no pose, no command). Lockstep cannot resume a tick barrier: the run fails.
@@ -387,7 +414,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             if now - last_t > 0.5:
                 rate = (collector.n_messages - last_msgs) / (now - last_t)
                 last_msgs, last_t = collector.n_messages, now
-            done = len(collector.ticks)
+            done = collector.n_ticks
             err = collector.current_error()
             err_text = f"{err[0]} {err[1]:.2e}" if err else ""
             alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
@@ -408,23 +435,23 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         expected = {"world"} | {f"agent/{k}" for k in range(sc.n_agents) if k not in collector.lost}
         t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end and not expected <= set(collector.counters):
-            if all(p.poll() is not None for p in procs.values()):
+            if procs and all(p.poll() is not None for p in procs.values()):
                 break
             time.sleep(0.05)
         codes = _stop_children(procs)
         fault_queryable.undeclare()
+        if recorder is not None:  # recording: stop listening while the session is still open
+            recorder.stop()
         collector.close()
         node.close()
         for log in logs:
             log.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     wall_s = time.monotonic() - t_wall0
     bad_children = {name: c for name, c in codes.items() if c != 0 and name.replace("agent-", "") not in
                     {str(k) for k in collector.ever_lost}}
-    traj = collector.trajectory() if collector.ticks else None
+    traj = collector.trajectory() if collector.n_ticks else None
     summary: dict = {"run_id": run_id, "scenario": sc.name, "clock": clock, "zenoh_topology": topology,
-                     "n_agents": sc.n_agents, "ticks": len(collector.ticks), "n_steps": sc.n_steps,
+                     "n_agents": sc.n_agents, "ticks": collector.n_ticks, "n_steps": sc.n_steps,
                      "wall_s": round(wall_s, 3), "failure": failure or None, "exit_codes": codes}
     coordinated = False
     if traj is not None and len(traj.t) > 0:
@@ -440,6 +467,9 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     if own_rejects:
         summary["rejected"]["coordinator"] = own_rejects
     summary["events"] = collector.events
+    if recorder is not None:  # recording: its path, and what it cost
+        summary["recording"] = str(recorder.path)
+        summary["recorder"] = recorder.close(summary, traj)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     if failure == "interrupted":
         exit_code = EXIT_INTERRUPTED
@@ -449,7 +479,10 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         print(f"FAILED: {failure or ''} {('children: ' + str(bad_children)) if bad_children else ''}".strip())
     elif not coordinated:
         exit_code = EXIT_NOT_COORDINATED
-    print(f"run {run_id}: {len(collector.ticks)}/{sc.n_steps} ticks in {wall_s:.1f} s; wrote {out}")
+    print(f"run {run_id}: {collector.n_ticks}/{sc.n_steps} ticks in {wall_s:.1f} s; wrote {out}")
+    # only now: a SIGTERM while summary.json was being written would have cut it short
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
     return RunResult(run_id, out, exit_code, coordinated, summary)
 
 

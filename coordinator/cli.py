@@ -60,8 +60,15 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     print(f"delivered graph: {uc['verdict']}")
     summary = {"scenario": sc.name, "source": "reference", "convergence": report.to_dict(),
                "uniform_connectivity": uc}
+    if args.rrd is not None:  # recording: the same per-tick logging as a live run's recorder
+        from coordinator._recorder import log_trajectory
+
+        rrd = Path(args.rrd) if args.rrd else out / "recording.rrd"
+        log_trajectory(traj, sc, rrd, source="reference", run_id=f"reference-{sc.name}",
+                       verdict=f"{report.text.splitlines()[-1]}; delivered graph: {uc['verdict']}")
+        summary["recording"] = str(rrd)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"wrote {path} and {out / 'summary.json'}")
+    print(f"wrote {path} and {out / 'summary.json'}" + (f" and {summary['recording']}" if args.rrd is not None else ""))
     return 0 if report.coordinated else 1
 
 
@@ -153,9 +160,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from swarm.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
-                       topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect)
+    try:
+        result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
+                           topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
+                           view=args.view, ghost=not args.no_ghost, external=args.external)
+    except ValueError as exc:
+        print(f"swarm run: {exc}", file=sys.stderr)
+        return 2
     return result.exit_code
+
+
+# -- recordings: swarm check, swarm view (coordinator/_recorder.py, coordinator/_rrd_check.py) --------------
+def _cmd_check(args: argparse.Namespace) -> int:
+    from coordinator._rrd_check import check_recording
+
+    return check_recording(_recording_path(args.recording), as_json=args.json)
+
+
+def _recording_path(text: str) -> Path:
+    """A .rrd file, a run directory holding recording.rrd, or a run id under runs/."""
+    p = Path(text)
+    if p.is_dir():
+        return p / "recording.rrd"
+    if p.exists() or p.suffix == ".rrd":
+        return p
+    return Path("runs") / text / "recording.rrd"
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    import subprocess
+
+    from coordinator._recorder import has_display, render_png, rerun_executable
+
+    path = _recording_path(args.run)
+    if not path.is_file():
+        print(f"swarm view: no recording at {path}", file=sys.stderr)
+        return 2
+    if args.screenshot:
+        try:
+            print(f"wrote {render_png(path, args.screenshot, time_s=args.at)}")
+        except RuntimeError as exc:
+            print(f"swarm view: cannot render headless ({exc}); it needs a Vulkan driver, e.g. "
+                  "apt-get install mesa-vulkan-drivers libvulkan1", file=sys.stderr)
+            return 2
+        return 0
+    exe = rerun_executable()
+    if exe is None:
+        print("swarm view: the `rerun` viewer is not installed (it comes with rerun-sdk)", file=sys.stderr)
+        return 2
+    if not has_display():
+        print(f"swarm view: no display (DISPLAY / WAYLAND_DISPLAY unset). Open {path} on a machine with one "
+              f"(`rerun {path}`), or render it headless: swarm view {args.run} --screenshot out.png", file=sys.stderr)
+        return 2
+    return subprocess.call([exe, str(path)])
+# -- end recordings
 
 
 def _cmd_fault(args: argparse.Namespace) -> int:
@@ -186,6 +244,25 @@ def _cmd_fault(args: argparse.Namespace) -> int:
     return 0 if ack.startswith("ok") else 2
 
 
+def _cmd_router(args: argparse.Namespace) -> int:
+    """A zenoh router for multi-host runs and compose: the rendezvous every client connects to."""
+    import signal
+    import threading
+
+    from swarm.transport import ZenohOptions, open_session
+
+    opts = ZenohOptions.from_cli_args(args)
+    opts = ZenohOptions(mode="router", connect=opts.connect, listen=opts.listen or ["tcp/0.0.0.0:7447"],
+                        multicast_scouting=opts.multicast_scouting, config_file=opts.config_file)
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    with open_session(opts):
+        print(f"swarm router: listening on {', '.join(opts.listen)}", flush=True)
+        done.wait()
+    return 0
+
+
 DEFAULT_SCENARIO = "se2-steering-switch"
 
 
@@ -199,6 +276,8 @@ def _build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("reference", help="run the in-process reference swarm and write trajectory.npz")
     s.add_argument("scenario", help="a TOML file or a built-in scenario name (see `swarm scenarios`)")
     s.add_argument("--out", help="output directory (default runs/reference-<name>/)")
+    s.add_argument("--rrd", nargs="?", const="", metavar="PATH",
+                   help="also write a Rerun recording (default <out>/recording.rrd)")
     s.set_defaults(func=_cmd_reference)
 
     s = sub.add_parser("topology", help="inspect a scenario's communication schedule")
@@ -230,7 +309,26 @@ def _build_parser() -> argparse.ArgumentParser:
                         "(default: a free tcp port on 127.0.0.1)")
     s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
                    help="join an existing zenoh network as well (another run, a site router); repeatable")
+    s.add_argument("--external", action="store_true",
+                   help="do not spawn: coordinate a world and N agents started elsewhere (other hosts, compose); "
+                        "they must share $LIESWARM_SECRET and the run id")
+    s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
+    s.add_argument("--no-ghost", action="store_true",
+                   help="do not draw the reference run of the same scenario as a faint ghost")
     s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("check", help="verify coordination and uniform connectivity from a recording alone",
+                       description="Exit 0 if the recorded run coordinated and its delivered graph was uniformly "
+                                   "connected, 1 if not, 2 if the file is unreadable or not a lieswarm recording.")
+    s.add_argument("recording", metavar="RRD", help="a recording.rrd, a run directory or a run id under runs/")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=_cmd_check)
+
+    s = sub.add_parser("view", help="open a run's recording in the Rerun viewer")
+    s.add_argument("run", metavar="RUN", help="a run id under runs/, a run directory or a .rrd file")
+    s.add_argument("--screenshot", metavar="PNG", help="render it headless to this PNG instead (no display needed)")
+    s.add_argument("--at", type=float, metavar="S", help="with --screenshot: the sim time to show (default: the end)")
+    s.set_defaults(func=_cmd_view)
 
     faults = {
         "fail": "take a link down: swarm fail J-K [--for 5s]",
@@ -259,6 +357,10 @@ def _build_parser() -> argparse.ArgumentParser:
         s.add_argument("--run", help="run id (default: the most recent running swarm under runs/)")
         s.add_argument("-e", "--connect", metavar="ENDPOINT", help="the run's zenoh endpoint (with --run)")
         s.set_defaults(func=_cmd_fault)
+
+    s = sub.add_parser("router", help="a zenoh router for multi-host runs (default listen tcp/0.0.0.0:7447)")
+    ZenohOptions.add_cli_args(s)
+    s.set_defaults(func=_cmd_router)
 
     for name, func, text in (("world", _cmd_world, "the world process (spawned by `swarm run`)"),
                              ("agent", _cmd_agent, "one agent process (spawned by `swarm run`)")):
