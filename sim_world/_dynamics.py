@@ -4,38 +4,32 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm._lie import batch_shape, entries, pose_buffer, sum_products
 from swarm.lie import LieGroup
 
 __all__ = ["apply_increment", "integrate", "orthonormalise"]
 
-
-def _entries(g: np.ndarray) -> list[list[np.ndarray]]:
-    """g[..., i, j] as contiguous arrays: a stack of 3×3 or 4×4 products then costs a few passes over
-    contiguous memory, where np.matmul pays ~100 ns of set-up per matrix and strided reads cost 5×."""
-    d = g.shape[-1]
-    rows = np.ascontiguousarray(np.moveaxis(g.reshape(*g.shape[:-2], d * d), -1, 0))
-    return [[rows[i * d + j] for j in range(d)] for i in range(d)]
+# Below this many poses the entry-by-entry path's ~150 numpy calls cost more than np.matmul's per-matrix set-up
+# (the world process steps a handful of agents at 50 Hz). The world and the reference step the same N agents,
+# so they always take the same path.
+_MATMUL_BELOW = 256
 
 
-def _newton_polar(R: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
-    """R (3I − RᵀR)/2 entrywise, each sum taken in increasing index as a matrix product takes it."""
+def _polar_step(R: np.ndarray) -> np.ndarray:
+    return R @ (1.5 * np.eye(R.shape[-1]) - 0.5 * (np.swapaxes(R, -1, -2) @ R))
+
+
+def _newton_polar_into(buf: np.ndarray, d: int, R: list[list[np.ndarray]]) -> None:
+    """Entries of R (3I − RᵀR)/2 into the pose buffer, each sum taken in increasing index as matmul takes it.
+
+    Entry by entry over the batch (swarm._lie, "component-major arithmetic"): two stacked 3×3 matmuls cost
+    several times more at N = 10,000."""
     k = len(R)
-    RtR = [[sum((R[m][i] * R[m][j] for m in range(1, k)), R[0][i] * R[0][j]) for j in range(k)] for i in range(k)]
+    RtR = [[sum_products([(R[m][i], R[m][j]) for m in range(k)]) for j in range(k)] for i in range(k)]
     M = [[(1.5 if i == j else 0.0) - 0.5 * RtR[i][j] for j in range(k)] for i in range(k)]
-    return [[sum((R[i][m] * M[m][j] for m in range(1, k)), R[i][0] * M[0][j]) for j in range(k)] for i in range(k)]
-
-
-def _write(out: np.ndarray, R: list[list[np.ndarray]], p: list[np.ndarray] | None) -> np.ndarray:
-    k = len(R)
     for i in range(k):
         for j in range(k):
-            out[..., i, j] = R[i][j]
-    if p is not None:
-        for i in range(k):
-            out[..., i, k] = p[i]
-        out[..., k, :k] = 0.0
-        out[..., k, k] = 1.0
-    return out
+            sum_products([(R[i][m], M[m][j]) for m in range(k)], out=buf[i * d + j, ...])
 
 
 def orthonormalise(G: type[LieGroup], g: np.ndarray) -> np.ndarray:
@@ -48,25 +42,44 @@ def orthonormalise(G: type[LieGroup], g: np.ndarray) -> np.ndarray:
     if k == 0:
         return g
     g = np.asarray(g, dtype=float)
-    e = _entries(g)
-    out = g.copy()
-    return _write(out, _newton_polar([row[:k] for row in e[:k]]), None)
+    if g.size < _MATMUL_BELOW * g.shape[-1] ** 2:
+        out = g.copy()
+        out[..., :k, :k] = _polar_step(g[..., :k, :k])
+        return out
+    d = g.shape[-1]
+    e = entries(g, 2)
+    buf, out = pose_buffer(g.shape[:-2], d)
+    buf[...] = e
+    _newton_polar_into(buf, d, [[e[i * d + j] for j in range(k)] for i in range(k)])
+    return out
 
 
 def apply_increment(G: type[LieGroup], g_world_agent: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """g·h, re-orthonormalised: the world step once the body increment h = exp(dt ξ) is known."""
+    """g·h, re-orthonormalised: the world step once the body increment h = exp(dt ξ) is known.
+
+    The pose comes back component-major (swarm._lie.pose_buffer), as exp gives h: the next step reads its
+    entries without a transposing copy."""
     k = G.space_dim
     g = np.asarray(g_world_agent, dtype=float)
     h = np.asarray(h, dtype=float)
     if k == 0:
         return g @ h
-    a, b = _entries(g), _entries(h)
-    R = [[sum((a[i][m] * b[m][j] for m in range(1, k)), a[i][0] * b[0][j]) for j in range(k)] for i in range(k)]
-    has_p = G.matrix_dim > k  # SE(n); SO(3) poses are the bare rotation
-    p = [sum((a[i][m] * b[m][k] for m in range(1, k)), a[i][0] * b[0][k]) + a[i][k] for i in range(k)] if has_p \
-        else None
-    out = np.empty(np.broadcast_shapes(g.shape, h.shape))
-    return _write(out, _newton_polar(R), p)
+    if max(g.size, h.size) < _MATMUL_BELOW * g.shape[-1] ** 2:
+        out = g @ h
+        out[..., :k, :k] = _polar_step(out[..., :k, :k])
+        return out
+    d = g.shape[-1]
+    a, b = entries(g, 2), entries(h, 2)
+    buf, out = pose_buffer(batch_shape(g.shape[:-2], h.shape[:-2]), d)
+    R = [[sum_products([(a[i * d + m], b[m * d + j]) for m in range(k)]) for j in range(k)] for i in range(k)]
+    _newton_polar_into(buf, d, R)
+    if d > k:  # SE(n): translation r_g + R_g r_h, summed as the homogeneous product sums it; SO(3) has none
+        for i in range(k):
+            sum_products([(a[i * d + m], b[m * d + k]) for m in range(k)], out=buf[i * d + k, ...])
+            buf[i * d + k, ...] += a[i * d + k]
+        buf[k * d : k * d + k] = 0.0
+        buf[d * d - 1] = 1.0
+    return out
 
 
 def integrate(G: type[LieGroup], g_world_agent: np.ndarray, xi: np.ndarray, *, dt_s: float) -> np.ndarray:

@@ -45,8 +45,8 @@ class ReferenceSwarm:
     def neighbourhood(self, edges: np.ndarray) -> Neighbourhood:
         G = self.law.group
         src, dst = edges[:, 0], edges[:, 1]
-        lam = G.inverse(self.g[dst]) @ self.g[src]
-        return Neighbourhood(self.scenario.n_agents, dst, lam, self.aux[src])
+        lam = G.relative_at(self.g, dst, src)
+        return Neighbourhood(self.scenario.n_agents, dst, lam, np.take(self.aux, src, axis=0))
 
     def _delivered(self, edges: np.ndarray, killed: set[int]) -> tuple[Neighbourhood, np.ndarray]:
         """The channel path: every message offered to its link's receiving end, as an agent does."""

@@ -124,6 +124,8 @@ class Neighbourhood:
     weight: np.ndarray = field(default=None)  # type: ignore[assignment]
     # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
     _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
+    # segment_sum's flattened index per number of components: a law sums over the same edges more than once.
+    _flat_index: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.weight is None:
@@ -137,28 +139,50 @@ class Neighbourhood:
         d = group.matrix_dim
         return cls(n_agents, np.zeros(0, dtype=np.intp), np.zeros((0, d, d)), np.zeros((0, aux_dim)))
 
+    def own(self, x: np.ndarray) -> np.ndarray:
+        """x[dst]: each edge's receiving agent's own row (np.take: ~4× faster than fancy indexing on rows)."""
+        return np.take(x, self.dst, axis=0)
+
     def degree(self) -> np.ndarray:
         return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents)
 
     def sum(self, per_edge: np.ndarray) -> np.ndarray:
         """Σ_j a_kj x_jk for every receiving agent k."""
+        per_edge = np.asarray(per_edge, dtype=float)
         if not self._unit_weight:
             per_edge = per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1)))
-        return segment_sum(per_edge, self.dst, self.n_agents)
+        n_comp = math.prod(per_edge.shape[1:])
+        if n_comp not in self._flat_index:
+            self._flat_index[n_comp] = _flat_index(np.asarray(self.dst, dtype=np.intp), n_comp)
+        return _segment_sum(per_edge, self._flat_index[n_comp], self.n_agents)
 
 
 def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
     """out[i] = Σ_{e: index[e] = i} values[e], each sum taken in increasing e.
 
-    One bincount per component: np.add.at is ~10× slower, and bincount adds in edge order as add.at does, so an
-    agent summing its own in-edges (N = 1) and the reference summing all of them round identically."""
+    One np.bincount over (index, component) pairs: np.add.at is ~10× slower, and bincount adds in increasing
+    position as add.at does, so an agent summing its own in-edges (N = 1) and the reference summing all of them
+    round identically."""
     values = np.asarray(values, dtype=float)
-    index = np.asarray(index, dtype=np.intp)
-    cols = values.reshape(len(values), math.prod(values.shape[1:]))
-    out = np.empty((cols.shape[1], n))
-    for c in range(cols.shape[1]):
-        out[c] = np.bincount(index, weights=cols[:, c], minlength=n)
-    return np.ascontiguousarray(out.T).reshape(n, *values.shape[1:])
+    return _segment_sum(values, _flat_index(np.asarray(index, dtype=np.intp), math.prod(values.shape[1:])), n)
+
+
+def _flat_index(index: np.ndarray, n_comp: int) -> np.ndarray:
+    """Bin of (edge e, component c) in the flattened (n, n_comp) output: index[e]·n_comp + c, e-major."""
+    if n_comp == 1:
+        return index
+    # Column by column: broadcasting over a 6-long inner axis is 3× slower at 20,000 edges.
+    out = np.empty((len(index), n_comp), dtype=np.intp)
+    base = index * n_comp
+    for c in range(n_comp):
+        np.add(base, c, out=out[:, c])
+    return out.reshape(-1)
+
+
+def _segment_sum(values: np.ndarray, flat_index: np.ndarray, n: int) -> np.ndarray:
+    n_comp = math.prod(values.shape[1:])
+    out = np.bincount(flat_index, weights=values.reshape(-1), minlength=n * n_comp)
+    return out.reshape(n, *values.shape[1:])
 
 
 def _vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -244,10 +268,10 @@ class Law:
 
     def _cons_algebra(self, aux, nb):
         G = self.group
-        return nb.sum(G.Ad_apply(nb.lam, nb.aux) - aux[nb.dst])
+        return nb.sum(G.Ad_apply(nb.lam, nb.aux) - nb.own(aux))
 
     def _cons_plain(self, aux, nb):
-        return nb.sum(nb.aux - aux[nb.dst])
+        return nb.sum(nb.aux - nb.own(aux))
 
     def _transport_algebra(self, aux, h):
         return self.group.Ad_inv_apply(h, aux)
@@ -331,7 +355,7 @@ class TCGeneral(Law):
         return tuple(f"eta{i}" for i in range(self.group.dim))
 
     def control(self, aux, nb):
-        s = nb.sum(aux[nb.dst] - nb.aux)  # Σ_j a_kj (η_k − η_j), raw left-invariant η_j as the paper has it
+        s = nb.sum(nb.own(aux) - nb.aux)  # Σ_j a_kj (η_k − η_j), raw left-invariant η_j as the paper has it
         q = -self.gains.k_p * self.group.coad(aux, s)
         return aux + q
 
@@ -369,7 +393,7 @@ class TCBiInvariant(Law):
         return tuple(f"eta{i}" for i in range(self.group.dim))
 
     def control(self, aux, nb):
-        sigma = nb.sum(aux[nb.dst] - self.group.Ad_apply(nb.lam, nb.aux))
+        sigma = nb.sum(nb.own(aux) - self.group.Ad_apply(nb.lam, nb.aux))
         q = self.gains.k_p * self.group.coad(aux, sigma)  # + sign, opposite to Theorem 1 (SPEC.md E14)
         B = self.actuation.B
         # η ∈ C is invariant under (4B:cons); projecting η as well keeps ξ ∈ C against round-off.
@@ -439,7 +463,7 @@ class SE3SteeringLinear(LICUnderactuated):
         return np.concatenate([aux, np.zeros_like(aux)], axis=-1)
 
     def consensus(self, aux, nb):
-        return nb.sum(_vec(nb.lam[:, :3, :3], nb.aux) - aux[nb.dst])
+        return nb.sum(_vec(nb.lam[:, :3, :3], nb.aux) - nb.own(aux))
 
     def transport(self, aux, h):
         return _vec_t(h[..., :3, :3], aux)
@@ -469,7 +493,7 @@ class SE3SteeringHelical(LICUnderactuated):
 
     def consensus(self, aux, nb):
         R, p = nb.lam[:, :3, :3], nb.lam[:, :3, 3]
-        mine = aux[nb.dst]
+        mine = nb.own(aux)
         al = _vec(R, nb.aux[:, 0:3]) - mine[:, 0:3]
         be = _vec(R, nb.aux[:, 3:6]) + p - mine[:, 3:6]  # λ acting on the point β_j
         ga = _vec(R, nb.aux[:, 6:9]) - mine[:, 6:9]
@@ -517,7 +541,7 @@ class SE2Steering(LICUnderactuated):
 
     def consensus(self, aux, nb):
         R, p = nb.lam[:, :2, :2], nb.lam[:, :2, 2]
-        mine = aux[nb.dst]
+        mine = nb.own(aux)
         al = nb.aux[:, 0:1] - mine[:, 0:1]
         be = _vec(R, nb.aux[:, 1:3]) + p - mine[:, 1:3]
         ga = _vec(R, nb.aux[:, 3:5]) - mine[:, 3:5]
@@ -564,7 +588,7 @@ class SE2CircleEstimator(SE2Steering):
 
     def consensus(self, aux, nb):
         R, p = nb.lam[:, :2, :2], nb.lam[:, :2, 2]
-        return nb.sum(_vec(R, nb.aux) + p - aux[nb.dst])
+        return nb.sum(_vec(R, nb.aux) + p - nb.own(aux))
 
     def transport(self, aux, h):
         return _vec_t(h[..., :2, :2], aux - h[..., :2, 2])

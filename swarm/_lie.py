@@ -47,7 +47,7 @@ def _mv(M: np.ndarray, x: np.ndarray) -> np.ndarray:
 # A stack of (4, 4) poses or (6,) vectors has tiny trailing axes: numpy's matmul pays ~100 ns of set-up per
 # matrix, and any op broadcasting over a 3-long inner axis runs its inner loop 3 elements at a time. The hot
 # operations therefore take each entry out once as a contiguous array over the batch and work entry by entry,
-# one pass over contiguous memory per product (~10× faster at N = 10,000). Sums are written out in increasing
+# one pass over contiguous memory per product (several times faster at N = 10,000). Sums are written out in increasing
 # index, the order a matrix product takes them.
 #
 # Poses they return are stored component-major: a (d·d, *batch) buffer seen through a (*batch, d, d) view. To
@@ -61,15 +61,22 @@ def entries(a: np.ndarray, n_trailing: int = 1) -> np.ndarray:
 
     No copy when `a` is a component-major pose (`pose_buffer`); one transposing copy otherwise."""
     a = np.asarray(a, dtype=float)
-    lead = a.shape[: a.ndim - n_trailing]
-    return np.ascontiguousarray(np.moveaxis(a.reshape(*lead, math.prod(a.shape[a.ndim - n_trailing :])), -1, 0))
+    n_lead = a.ndim - n_trailing
+    flat = a.reshape(*a.shape[:n_lead], math.prod(a.shape[n_lead:]))
+    return np.ascontiguousarray(flat.transpose(n_lead, *range(n_lead)))  # transpose: np.moveaxis costs ~5 µs
+
+
+def batch_shape(s1: tuple[int, ...], s2: tuple[int, ...]) -> tuple[int, ...]:
+    """np.broadcast_shapes(s1, s2), without its ~5 µs when the shapes agree (a single pose costs ~30 µs)."""
+    return s1 if s1 == s2 else np.broadcast_shapes(s1, s2)
 
 
 def pose_buffer(lead: tuple[int, ...], d: int) -> tuple[np.ndarray, np.ndarray]:
     """A component-major buffer (d·d, *lead) and its (*lead, d, d) view: write entry (i, j) to buf[i * d + j]
     (as `out=buf[i * d + j, ...]`, which stays a view when lead is ())."""
     buf = np.empty((d * d, *lead))
-    return buf, np.moveaxis(buf.reshape(d, d, *lead), (0, 1), (-2, -1))
+    n_lead = len(lead)
+    return buf, buf.reshape(d, d, *lead).transpose(*range(2, n_lead + 2), 0, 1)
 
 
 def sum_products(terms, out: np.ndarray | None = None) -> np.ndarray:
@@ -105,7 +112,7 @@ def _rot_mtv(e: np.ndarray, x, d: int) -> tuple:
 def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
     """λ = g_k⁻¹ g_j = [[R_kᵀ R_j, R_kᵀ (r_j − r_k)], [0, 1]] from entries of (s+1, s+1) homogeneous poses."""
     d = s + 1
-    lead = np.broadcast_shapes(k.shape[1:], j.shape[1:])
+    lead = batch_shape(k.shape[1:], j.shape[1:])
     buf, out = pose_buffer(lead, d)
     dr = [j[m * d + s] - k[m * d + s] for m in range(s)]
     for a in range(s):
@@ -120,13 +127,17 @@ def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
     small = theta < _SMALL
-    t = np.where(small, 1.0, theta)
-    t2 = theta * theta
+    any_small = bool(np.any(small))
+    t = np.where(small, 1.0, theta) if any_small else theta
     sin_t = np.sin(t)
-    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, sin_t / t)
     # 1 − cos t = 2 sin²(t/2): the direct difference loses digits just above _SMALL (a jump at the switch).
-    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / (t * t))
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - sin_t) / (t * t * t))
+    a, b, c = sin_t / t, 2.0 * np.sin(0.5 * t) ** 2 / (t * t), (t - sin_t) / (t * t * t)
+    if not any_small:  # the series would all be discarded
+        return a, b, c
+    t2 = theta * theta
+    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, a)
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, b)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, c)
     return a, b, c
 
 
@@ -184,10 +195,9 @@ def _so3_log(Q: np.ndarray) -> np.ndarray:
 
 def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     d = R.shape[-1] + 1
-    out = np.empty((*np.broadcast_shapes(R.shape[:-2], p.shape[:-1]), d, d))
+    out = np.zeros((*R.shape[:-2], d, d))
     out[..., :-1, :-1] = R
     out[..., :-1, -1] = p
-    out[..., -1, :-1] = 0.0
     out[..., -1, -1] = 1.0
     return out
 
@@ -509,7 +519,7 @@ class SE2(LieGroup):
         g = np.asarray(g, dtype=float)
         x = np.asarray(x, dtype=float)
         v1, v2, w = x[..., 0], x[..., 1], x[..., 2]
-        out = np.empty((*np.broadcast_shapes(g.shape[:-2], x.shape[:-1]), 3))
+        out = np.empty((*batch_shape(g.shape[:-2], x.shape[:-1]), 3))
         out[..., 0] = g[..., 0, 0] * v1 + g[..., 0, 1] * v2 + g[..., 1, 2] * w
         out[..., 1] = g[..., 1, 0] * v1 + g[..., 1, 1] * v2 - g[..., 0, 2] * w
         out[..., 2] = w
@@ -523,7 +533,7 @@ class SE2(LieGroup):
         w = x[..., 2]
         u1 = x[..., 0] - w * g[..., 1, 2]
         u2 = x[..., 1] + w * g[..., 0, 2]
-        out = np.empty((*np.broadcast_shapes(g.shape[:-2], x.shape[:-1]), 3))
+        out = np.empty((*batch_shape(g.shape[:-2], x.shape[:-1]), 3))
         out[..., 0] = g[..., 0, 0] * u1 + g[..., 1, 0] * u2
         out[..., 1] = g[..., 0, 1] * u1 + g[..., 1, 1] * u2
         out[..., 2] = w
@@ -533,7 +543,7 @@ class SE2(LieGroup):
     def bracket(cls, x, y):
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        out = np.empty(np.broadcast_shapes(x.shape, y.shape))
+        out = np.empty(batch_shape(x.shape, y.shape))
         out[..., 0] = -x[..., 2] * y[..., 1] + x[..., 1] * y[..., 2]
         out[..., 1] = x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2]
         out[..., 2] = 0.0
@@ -543,7 +553,7 @@ class SE2(LieGroup):
     def coad(cls, x, y):
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        out = np.empty(np.broadcast_shapes(x.shape, y.shape))
+        out = np.empty(batch_shape(x.shape, y.shape))
         out[..., 0] = x[..., 2] * y[..., 1]
         out[..., 1] = -x[..., 2] * y[..., 0]
         out[..., 2] = x[..., 1] * y[..., 0] - x[..., 0] * y[..., 1]
@@ -684,7 +694,7 @@ class SE3(LieGroup):
         a, b = entries(x), entries(y)
         v1, w1, v2, w2 = a[:3], a[3:], b[:3], b[3:]
         p, q = _cross(w1, v2), _cross(w2, v1)
-        lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+        lead = batch_shape(x.shape[:-1], y.shape[:-1])
         return _assemble([p[0] - q[0], p[1] - q[1], p[2] - q[2], *_cross(w1, w2)], lead)
 
     @classmethod
@@ -693,7 +703,7 @@ class SE3(LieGroup):
         a, b = entries(x), entries(y)
         v, w, v2, w2 = a[:3], a[3:], b[:3], b[3:]
         p, q = _cross(v, v2), _cross(w, w2)
-        lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+        lead = batch_shape(x.shape[:-1], y.shape[:-1])
         # −(ω × v2) is v2 × ω exactly: a product and its negated difference round the same.
         return _assemble([*_cross(v2, w), -p[0] - q[0], -p[1] - q[1], -p[2] - q[2]], lead)
 
@@ -704,7 +714,7 @@ class SE3(LieGroup):
         Qw = _rot_mv(e, c[3:], 4)
         Qv = _rot_mv(e, c[:3], 4)
         rQw = _cross((e[3], e[7], e[11]), Qw)
-        lead = np.broadcast_shapes(g.shape[:-2], x.shape[:-1])
+        lead = batch_shape(g.shape[:-2], x.shape[:-1])
         return _assemble([Qv[0] + rQw[0], Qv[1] + rQw[1], Qv[2] + rQw[2], *Qw], lead)
 
     @classmethod
@@ -715,7 +725,7 @@ class SE3(LieGroup):
         w = c[3:]
         rw = _cross((e[3], e[7], e[11]), w)
         u = (c[0] - rw[0], c[1] - rw[1], c[2] - rw[2])
-        lead = np.broadcast_shapes(g.shape[:-2], x.shape[:-1])
+        lead = batch_shape(g.shape[:-2], x.shape[:-1])
         return _assemble([*_rot_mtv(e, u, 4), *_rot_mtv(e, w, 4)], lead)
 
     @classmethod

@@ -1,0 +1,153 @@
+"""Core benchmark: batched Lie group operations against a per-object loop, and reference-swarm throughput.
+
+Method
+------
+* Lie ops: each op on a batch of 10,000 elements in one call, against a Python loop calling the same op on
+  1,000 single elements. ops/s = elements per second; the speed-up is their ratio, the figure that travels
+  between machines.
+* Reference throughput: `ReferenceSwarm.from_scenario(sc).step()` called repeatedly (no recording, no
+  trajectory), agent-steps/s = N × steps per second. Target: ≥ 1,000,000 agent-steps/s at N = 10,000.
+* Every figure is the fastest of several batches (`bench.best_time_s`), taken over rounds that visit every
+  case in turn: on a shared machine other processes only add time, and a burst of it spoils one round of a
+  case, not all of them. agent-steps/CPU-s counts this process's CPU time instead of the wall clock, which
+  other processes barely touch; the target is judged on the wall clock.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from bench import best_time_s
+from sim_world import ReferenceSwarm
+from swarm.lie import SE2, SE3, SO3, LieGroup
+from swarm.scenario import load_scenario
+
+__all__ = ["TITLE", "run", "summary"]
+
+TITLE = "Core: batched Lie group ops vs a per-object loop; reference swarm agent-steps/s"
+
+TARGET_AGENT_STEPS_PER_S = 1_000_000
+TARGET_N = 10_000
+SCENARIOS = (("tc-general-se3-ring", "SE(3) Theorem 1"), ("se2-steering-switch", "SE(2) steering"))
+_LIE_SECTION = "Lie group ops (ops/s = group elements per second)"
+_REF_SECTION = "Reference swarm (ReferenceSwarm.step, no recording)"
+_SEED = 20261213
+
+# What a figure measures beyond the op itself, where that is not obvious.
+_NOTES = {
+    ("inverse", "SO3"): "a transposed view: no arithmetic, no copy",
+    ("compose", "SO3"): "np.matmul: per-matrix set-up dominates",
+    ("compose", "SE2"): "np.matmul: per-matrix set-up dominates",
+    ("compose", "SE3"): "np.matmul: per-matrix set-up dominates",
+}
+
+_OPS = {
+    "exp": lambda G, g, h, x: G.exp(x),
+    "log": lambda G, g, h, x: G.log(g),
+    "Ad_apply": lambda G, g, h, x: G.Ad_apply(g, x),
+    "compose": lambda G, g, h, x: G.compose(g, h),
+    "inverse": lambda G, g, h, x: G.inverse(g),
+}
+
+
+def _batch_time_s(fn, *, repeat: int, min_batch_s: float = 0.02) -> float:
+    """Seconds per call, with enough calls per batch that the timer's resolution does not matter."""
+    t1 = best_time_s(fn, number=1, repeat=1)
+    return best_time_s(fn, number=max(1, int(min_batch_s / max(t1, 1e-9))), repeat=repeat)
+
+
+def _lie_cases(*, n_batch: int, n_loop: int):
+    """(op, group, batched call, loop over single elements) for every op and group."""
+    rng = np.random.default_rng(_SEED)
+    groups: tuple[type[LieGroup], ...] = (SO3, SE2, SE3)
+    for op, f in _OPS.items():
+        for G in groups:
+            g, h = G.random(rng, (n_batch,)), G.random(rng, (n_batch,))
+            x = 0.5 * rng.standard_normal((n_batch, G.dim))
+            singles = [(g[i], h[i], x[i]) for i in range(n_loop)]
+
+            def batched(G=G, g=g, h=h, x=x, f=f):
+                f(G, g, h, x)
+
+            def loop(G=G, singles=singles, f=f):
+                for gi, hi, xi in singles:
+                    f(G, gi, hi, xi)
+
+            yield op, G, batched, loop
+
+
+def _lie_rows(*, n_batch: int, n_loop: int, repeat: int, rounds: int) -> list[dict]:
+    cases = list(_lie_cases(n_batch=n_batch, n_loop=n_loop))
+    best: dict[tuple[str, str], list[float]] = {}
+    # Rounds over all cases, not all repeats of one case in a row: a burst of load from other processes then
+    # spoils one round of a case, not its every measurement.
+    for _ in range(rounds):
+        for op, G, batched, loop in cases:
+            b = best.setdefault((op, G.name), [float("inf"), float("inf")])
+            b[0] = min(b[0], _batch_time_s(batched, repeat=repeat))
+            b[1] = min(b[1], best_time_s(loop, number=1, repeat=repeat))
+    rows = []
+    for op, G, _, _ in cases:
+        batched_s, loop_s = best[(op, G.name)]
+        batched_ops_per_s, loop_ops_per_s = n_batch / batched_s, n_loop / loop_s
+        rows.append({"section": _LIE_SECTION, "op": op, "group": G.name,
+                     "batched ops/s": batched_ops_per_s, "loop ops/s": loop_ops_per_s,
+                     "speed-up (×)": batched_ops_per_s / loop_ops_per_s, "note": _NOTES.get((op, G.name), "")})
+    return rows
+
+
+def _reference_rows(*, sizes: tuple[int, ...], repeat: int, rounds: int) -> list[dict]:
+    cases = []
+    for name, label in SCENARIOS:
+        for n in sizes:
+            steps_per_batch = max(1, 20_000 // n)
+            n_steps = 1 + 2 * steps_per_batch * repeat * rounds  # both clocks, every round
+            dt_s = load_scenario(name, n_agents=n).dt_s
+            sc = load_scenario(name, n_agents=n, duration_s=n_steps * dt_s)
+            swarm = ReferenceSwarm.from_scenario(sc)
+            swarm.step()  # first step: caches, lazily built schedule state
+            cases.append((name, label, n, sc, swarm, steps_per_batch, [float("inf"), float("inf")]))
+    for _ in range(rounds):  # interleaved, as for the Lie ops
+        for *_, swarm, steps_per_batch, best in cases:
+            best[0] = min(best[0], best_time_s(swarm.step, number=steps_per_batch, repeat=repeat))
+            best[1] = min(best[1], best_time_s(swarm.step, number=steps_per_batch, repeat=repeat,
+                                               clock=time.process_time))
+    rows = []
+    for name, label, n, sc, swarm, _, (step_s, cpu_step_s) in cases:
+        edges_per_step = np.mean([len(swarm.schedule.edges_at(i, dt_s=sc.dt_s)) for i in range(swarm.step_index)])
+        agent_steps_per_s = n / step_s
+        rows.append({"section": _REF_SECTION, "scenario": name, "what": label, "law": sc.law, "group": sc.group,
+                     "graph": sc.graph.kind, "N": n, "edges/step": round(float(edges_per_step)),
+                     "ms/step": step_s * 1e3, "agent-steps/s": agent_steps_per_s,
+                     "agent-steps/CPU-s": n / cpu_step_s,
+                     "of target (×)": agent_steps_per_s / TARGET_AGENT_STEPS_PER_S})
+    return rows
+
+
+def run(quick: bool) -> list[dict]:
+    """quick: batches of 1,000 and loops of 100, one round of three repeats; N = 10,000 is still measured."""
+    sizes = (100, 1_000, TARGET_N)
+    if quick:
+        rows = _lie_rows(n_batch=1_000, n_loop=100, repeat=3, rounds=1)
+        return rows + _reference_rows(sizes=sizes, repeat=3, rounds=1)
+    rows = _lie_rows(n_batch=10_000, n_loop=1_000, repeat=3, rounds=3)
+    return rows + _reference_rows(sizes=sizes, repeat=4, rounds=3)
+
+
+def summary(rows: list[dict]) -> list[str]:
+    out = []
+    at_target = [r for r in rows if r.get("section") == _REF_SECTION and r["N"] == TARGET_N]
+    for r in at_target:
+        met = r["agent-steps/s"] >= TARGET_AGENT_STEPS_PER_S
+        out.append(f"target ≥ {TARGET_AGENT_STEPS_PER_S:,} agent-steps/s at N = {TARGET_N:,}: {r['scenario']} "
+                   f"{r['agent-steps/s']:,.0f} ({r['of target (×)']:.2f}× target; "
+                   f"{r['agent-steps/CPU-s']:,.0f} per CPU-s) — {'MET' if met else 'NOT MET'}")
+    if not at_target:
+        out.append(f"target at N = {TARGET_N:,}: not measured")
+    lie = [r for r in rows if r.get("section") == _LIE_SECTION]
+    if lie:
+        ups = [r["speed-up (×)"] for r in lie]
+        out.append(f"batched over loop: {min(ups):.0f}× to {max(ups):.0f}× (median {np.median(ups):.0f}×)")
+    return out
