@@ -134,7 +134,7 @@ class _Collector:
         if msg is None:
             return
         self.record(msg.source, msg.kind, msg.text, t_s=msg.t_s)
-        if msg.kind == "stall":
+        if msg.kind == "stall" and not self.failed.is_set():  # the first stall names the cause; others follow it
             self.failure = f"{msg.source}: {msg.text}"
             self.failed.set()
         if msg.kind == "done" and msg.source == "world":
