@@ -55,6 +55,7 @@ class AgentProcess(Node):
         # The receiving ends of the in-links: schedule, scripted and live faults, channel model.
         self.in_links = build_in_links(sc, agent_id, sources=self.in_neighbours)
         self.faults = LinkFaults()  # live faults (`swarm fail`, …); scripted ones are in the schedule
+        self._pending_faults: list[tuple[int, object]] = []  # (from tick, Fault) received, not yet applied
         self._offered: dict[int, int] = dict.fromkeys(self.in_neighbours, -1)  # j → last tick offered to its link
         self._delayed: list[tuple[float, int, State]] = []  # realtime: (release monotonic s, seq, state) heap
         self._radius = sc.graph.radius_m if sc.graph.kind == "range" else None
@@ -114,36 +115,38 @@ class AgentProcess(Node):
         msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is None:
             return
-        k, dt = self.k, self.scenario.dt_s
         with self._cond:
-            # The tick in progress may already have read the link states: the fault is certain from the next one.
-            tick = self._tick + 1
-            until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
-            text = ""
-            if msg.action == "fail" and msg.edge[1] == k:
-                self.faults.fail(msg.edge, until_step=until)
-                text = f"link {msg.edge[0]}→{k} failed" + (f" for {msg.for_s:g} s" if msg.for_s else "")
-            elif msg.action == "heal" and (msg.edge is None or msg.edge[1] == k):
-                before = set(self.faults.failed)
-                self.faults.heal(msg.edge)
-                if before - set(self.faults.failed):
-                    text = "healed " + ", ".join(f"{j}→{kk}" for j, kk in sorted(before - set(self.faults.failed)))
-            elif msg.action == "partition" and any(k in grp for grp in msg.groups):
-                self.faults.split(msg.groups, until_step=until)
-                text = "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
-            elif msg.action == "rejoin" and self.faults.partition is not None:
-                self.faults.rejoin()
-                text = "rejoined"
-            elif msg.action == "link" and msg.edge[1] == k and msg.edge[0] in self.in_links:
-                link = self.in_links[msg.edge[0]]
-                p = link.model.params
-                link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
-                                        delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
-                                        jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
-                q = link.model.params
-                text = f"link {msg.edge[0]}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms"
-        if text:
-            self.event("fault", f"{text} from tick {tick}", t_s=tick * dt)
+            # The tick in progress may already have read the link states: the fault applies from the next one,
+            # exactly (`_up` applies it when that tick reads them), so the recorded window is the true one.
+            self._pending_faults.append((self._tick + 1, msg))
+
+    def _apply_fault(self, msg, tick: int) -> str:
+        """Apply a live fault from `tick` (called with the lock held); returns what changed, or ''."""
+        k, dt = self.k, self.scenario.dt_s
+        until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
+        if msg.action == "fail" and msg.edge[1] == k:
+            self.faults.fail(msg.edge, until_step=until)
+            return f"link {msg.edge[0]}→{k} failed" + (f" for {msg.for_s:g} s" if msg.for_s else "")
+        if msg.action == "heal" and (msg.edge is None or msg.edge[1] == k):
+            before = set(self.faults.failed)
+            self.faults.heal(msg.edge)
+            healed = before - set(self.faults.failed)
+            return "healed " + ", ".join(f"{j}→{kk}" for j, kk in sorted(healed)) if healed else ""
+        if msg.action == "partition" and any(k in grp for grp in msg.groups):
+            self.faults.split(msg.groups, until_step=until)
+            return "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
+        if msg.action == "rejoin" and self.faults.partition is not None:
+            self.faults.rejoin()
+            return "rejoined"
+        if msg.action == "link" and msg.edge[1] == k and msg.edge[0] in self.in_links:
+            link = self.in_links[msg.edge[0]]
+            p = link.model.params
+            link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
+                                    delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
+                                    jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
+            q = link.model.params
+            return f"link {msg.edge[0]}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms"
+        return ""
 
     def _release_delayed(self) -> None:
         """Realtime: messages whose emulated delay has passed become their sender's latest state."""
@@ -198,9 +201,19 @@ class AgentProcess(Node):
         """In-neighbours whose link to k is up at `tick`: schedule (with scripted events), minus live faults."""
         edges = self.schedule.edges_at(tick, dt_s=self.scenario.dt_s)
         sources = edges[edges[:, 1] == self.k, 0] if len(edges) else edges
+        applied = []
         with self._cond:
+            due = [(t, m) for t, m in self._pending_faults if t <= tick]
+            self._pending_faults = [(t, m) for t, m in self._pending_faults if t > tick]
+            for _, m in due:
+                text = self._apply_fault(m, tick)
+                if text:
+                    applied.append(text)
             self.faults.expire(tick)
-            return {int(j) for j in sources if not self.faults.is_down(int(j), self.k)}
+            up = {int(j) for j in sources if not self.faults.is_down(int(j), self.k)}
+        for text in applied:
+            self.event("fault", f"{text} from tick {tick}", t_s=tick * self.scenario.dt_s)
+        return up
 
     def _receive(self, pose: Pose):
         g_k = np.asarray(pose.g).reshape(self.group.matrix_dim, self.group.matrix_dim)
