@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -180,7 +181,9 @@ def test_stopped_agent_stalls_lockstep_with_a_clear_message_not_a_hang(tmp_path)
         if proc.poll() is None:
             proc.kill()
     _, summary = R.load(out)
-    assert "within 1.5 s" in summary["failure"] and "[2]" in summary["failure"], summary["failure"]
+    # the stopped agent is named; its ring neighbours, waiting for its state, may be listed with it
+    listed = re.search(r"agents \[([\d, ]+)\] within 1\.5 s", summary["failure"])
+    assert listed and 2 in {int(x) for x in listed.group(1).split(",")}, summary["failure"]
     assert _wait_gone("rel-stall", timeout_s=10) == []
 
 
