@@ -51,7 +51,7 @@ class AgentProcess(Node):
         self._dead: set[int] = set()
         self._seq = SequenceTracker()
         self.latencies_ms: list[float] = []
-        self.link = {j: {"received": 0, "used": 0, "zenoh_dropped": 0, "stale": 0} for j in self.in_neighbours}
+        self.link = {j: {"received": 0, "used": 0, "zenoh_dropped": 0} for j in self.in_neighbours}
         # The receiving ends of the in-links: schedule, scripted and live faults, channel model.
         self.in_links = build_in_links(sc, agent_id, sources=self.in_neighbours)
         self.faults = LinkFaults()  # live faults (`swarm fail`, …); scripted ones are in the schedule

@@ -524,7 +524,7 @@ def _link_table(sc: Scenario, col: _Collector) -> dict:
             links.append({"src": int(j), "dst": k, "sent": sent[int(j)], "received": v["received"],
                           "used": v["used"], "dropped_zenoh": v["zenoh_dropped"],
                           "dropped_channel": sum(c for why, c in ch.items() if why.startswith("dropped")),
-                          "channel": ch, "stale": v["stale"]})
+                          "channel": ch})  # reordered states are counted there, as "dropped: out of order"
     rejected = {src: c.get("rejected", {}) for src, c in counters.items() if c.get("rejected")}
     other = {src: c.get("counters", {}) for src, c in counters.items()}
     missing = sorted({"world", *(f"agent/{k}" for k in range(sc.n_agents))} - set(counters) -
