@@ -40,7 +40,9 @@ def _processes(run_id: str) -> dict[int, str]:
         except OSError:
             continue
         if run_id.encode() in cmd and b"coordinator.cli" in cmd:
-            role = "world" if b"world" in cmd else "agent" if b"agent" in cmd else "coordinator"
+            # the ghost is a `swarm reference` child of the coordinator: its memory is not the coordinator's
+            role = ("world" if b"world" in cmd else "agent" if b"agent" in cmd
+                    else "ghost reference" if b"reference" in cmd else "coordinator")
             out[int(d.name)] = role
     return out
 
