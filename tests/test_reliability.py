@@ -154,8 +154,10 @@ def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
     a, b = int(starts[i]), int(ends[i])
     print(f"SIGSTOP seen from tick ≈ {t_stop}; agent 1 silent over ticks {a}..{b}")
     assert b - a >= 150
-    # once its last state was older than neighbour_timeout_s (0.25 s), nobody used it
-    assert tr.adjacency[a + 60 : b, [0, 2, 3], 1].sum() == 0
+    # once its last state was older than neighbour_timeout_s (0.25 s), nobody used it. The last two ticks are the
+    # resumption edge: after SIGCONT agent 1's first fresh state can reach its neighbours for a tick whose own
+    # command arrived too late for the world to record (seen in CI: neighbours used it at tick b - 1).
+    assert tr.adjacency[a + 60 : b - 2, [0, 2, 3], 1].sum() == 0
     assert summary["convergence"]["coordinated"]
 
 
