@@ -70,6 +70,9 @@ class AgentProcess(Node):
                                           express=realtime)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
         self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_neighbours]
+        self._state_keys = {j: self.keys.state(j) for j in self.in_neighbours}
+        self._up_edges: np.ndarray | None = None  # the schedule's edge array `_up_sources` was read from
+        self._up_sources: tuple[int, ...] = ()
         self._subs.append(self.session.declare_subscriber(self.keys.control("fault"), self._on_fault))
         self._tick = 0  # the tick being computed: live faults apply from here
         self._seq_out = 0
@@ -90,7 +93,7 @@ class AgentProcess(Node):
         if msg is None:
             return
         j = msg.agent
-        if j not in self.link or key != self.keys.state(j):
+        if key != self._state_keys.get(j):
             self.counters["state from unexpected sender"] += 1
             return
         now = wall_ns()
@@ -200,17 +203,25 @@ class AgentProcess(Node):
     def _up(self, tick: int) -> set[int]:
         """In-neighbours whose link to k is up at `tick`: schedule (with scripted events), minus live faults."""
         edges = self.schedule.edges_at(tick, dt_s=self.scenario.dt_s)
-        sources = edges[edges[:, 1] == self.k, 0] if len(edges) else edges
+        if edges is not self._up_edges:  # a fixed schedule, and each class of a periodic one, is one array
+            self._up_edges = edges
+            self._up_sources = tuple(int(j) for j in edges[edges[:, 1] == self.k, 0]) if len(edges) else ()
+        sources = self._up_sources
         applied = []
         with self._cond:
-            due = [(t, m) for t, m in self._pending_faults if t <= tick]
-            self._pending_faults = [(t, m) for t, m in self._pending_faults if t > tick]
-            for _, m in due:
-                text = self._apply_fault(m, tick)
-                if text:
-                    applied.append(text)
-            self.faults.expire(tick)
-            up = {int(j) for j in sources if not self.faults.is_down(int(j), self.k)}
+            if self._pending_faults:
+                due = [(t, m) for t, m in self._pending_faults if t <= tick]
+                self._pending_faults = [(t, m) for t, m in self._pending_faults if t > tick]
+                for _, m in due:
+                    text = self._apply_fault(m, tick)
+                    if text:
+                        applied.append(text)
+            faults = self.faults
+            faults.expire(tick)
+            if faults.failed or faults.partition is not None or faults.killed:
+                up = {j for j in sources if not faults.is_down(j, self.k)}
+            else:
+                up = set(sources)
         for text in applied:
             self.event("fault", f"{text} from tick {tick}", t_s=tick * self.scenario.dt_s)
         return up
@@ -314,22 +325,26 @@ class AgentProcess(Node):
     def _step_realtime(self, pose: Pose, states: list[State]) -> Cmd:
         G, sc = self.group, self.scenario
         d = G.matrix_dim
-        g_k_inv = G.inverse(np.asarray(pose.g).reshape(d, d))
-        sources, lams, auxs = [], [], []
-        for s in states:
-            g_j, aux_j, xi_j = self._payload(s)
-            age_ticks = pose.tick - s.tick
-            if sc.channel.compensate_delay and age_ticks > 0:
-                g_j = g_j @ G.exp(age_ticks * sc.dt_s * xi_j)
-            lam = g_k_inv @ g_j
-            if self._radius is not None and np.linalg.norm(G.translation(lam)) >= self._radius:
-                self.in_links[s.agent].counts["not used: out of range"] += 1
-                continue
-            sources.append(s.agent)
-            lams.append(lam)
-            auxs.append(aux_j)
-        return self._step_law(pose, sources, np.asarray(lams).reshape(-1, d, d),
-                              np.asarray(auxs) if auxs else None)
+        if not states:
+            return self._step_law(pose, [], np.zeros((0, d, d)), None)
+        # every neighbour at once: one array per payload field and one product, not a few numpy calls per state
+        g_j = np.array([s.g for s in states]).reshape(-1, d, d)
+        if sc.channel.compensate_delay:
+            for i, s in enumerate(states):
+                age_ticks = pose.tick - s.tick
+                if age_ticks > 0:
+                    g_j[i] = g_j[i] @ G.exp(age_ticks * sc.dt_s * np.asarray(s.xi))
+        lam = G.inverse(np.asarray(pose.g).reshape(d, d)) @ g_j
+        aux = np.array([s.aux for s in states]).reshape(len(states), -1)
+        sources = [s.agent for s in states]
+        if self._radius is not None:
+            near = np.linalg.norm(G.translation(lam), axis=-1) < self._radius
+            if not near.all():
+                for s in (s for s, ok in zip(states, near.tolist(), strict=True) if not ok):
+                    self.in_links[s.agent].counts["not used: out of range"] += 1
+                sources = [j for j, ok in zip(sources, near.tolist(), strict=True) if ok]
+                lam, aux = lam[near], aux[near]
+        return self._step_law(pose, sources, lam, aux if sources else None)
 
     def _leave(self, tick: int) -> None:
         """A scripted `kill`: stop at this tick as if the robot had died (its token goes, nothing more is sent)."""

@@ -71,16 +71,18 @@ class WorldProcess(Node):
         self._tick_pub = declare_publisher(self.session, self.keys.world_tick, congestion="block")
         self._cmd_sub = self.session.declare_subscriber(self.keys.cmd("*"), self._on_cmd)
         self._act = self.law.actuation
+        self._pose_keys = [self.keys.pose(k) for k in range(n)]
+        self._cmd_keys = [self.keys.cmd(k) for k in range(n)]
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         msg = self.channels["cmd"].decode(sample.payload.to_bytes(), key=key)
         if msg is None:
             return
-        if key != self.keys.cmd(msg.agent):
+        if key != self._cmd_keys[msg.agent]:
             self.channels["cmd"].rejected[(key, "agent id does not match key")] += 1
             return
-        if self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:
+        if not self._act.is_full and self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:  # full: C is everything
             self.channels["cmd"].rejected[(key, "outside actuation set C")] += 1
             return
         with self._cond:
@@ -123,9 +125,10 @@ class WorldProcess(Node):
     def _publish_poses(self, alive: set[int]) -> None:
         t_s = self.tick * self.scenario.dt_s
         enc = self.channels["pose"].encode
+        g = self.g.reshape(self.n, -1).tolist()  # one conversion for every pose
         for k in sorted(alive):
-            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
-                                       key=self.keys.pose(k)))
+            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=tuple(g[k])),
+                                       key=self._pose_keys[k]))
 
     def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
         n = self.n
@@ -138,7 +141,8 @@ class WorldProcess(Node):
         g_next = integrate(self.group, self.g, xi, dt_s=self.scenario.dt_s)
         # An agent that is gone does not move: its row keeps its last pose.
         dead = [k for k in range(n) if k not in alive]
-        g_next[dead] = self.g[dead]
+        if dead:
+            g_next[dead] = self.g[dead]
         self.g = g_next
         self.tick += 1
         self._maybe_checkpoint(alive)

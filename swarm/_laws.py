@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -84,9 +85,19 @@ class Actuation:
     def n_inputs(self) -> int:
         return self.B.shape[1]
 
+    @cached_property
+    def _BBt(self) -> np.ndarray:
+        return self.B @ self.B.T
+
     def project(self, x: np.ndarray) -> np.ndarray:
-        """Π_C(x) = a + BBᵀ(x − a): the nearest velocity the agent can apply."""
-        return self.a + (x - self.a) @ self.B @ self.B.T
+        """Π_C(x) = a + BBᵀ(x − a): the nearest velocity the agent can apply (x itself under full actuation)."""
+        if self.is_full:
+            return np.array(x, dtype=float)
+        return self.a + (x - self.a) @ self._BBt
+
+    def onto_inputs(self, x: np.ndarray) -> np.ndarray:
+        """BBᵀ x: the part of x along the directions the agent actuates."""
+        return np.array(x, dtype=float) if self.is_full else x @ self._BBt
 
     def inputs(self, xi: np.ndarray) -> np.ndarray:
         """u with ξ = a + B u (for ξ ∈ C)."""
@@ -140,8 +151,8 @@ class Neighbourhood:
         return cls(n_agents, np.zeros(0, dtype=np.intp), np.zeros((0, d, d)), np.zeros((0, aux_dim)))
 
     def own(self, x: np.ndarray) -> np.ndarray:
-        """x[dst]: each edge's receiving agent's own row (np.take: ~4× faster than fancy indexing on rows)."""
-        return np.take(x, self.dst, axis=0)
+        """x[dst]: each edge's receiving agent's own row (take: ~4× faster than fancy indexing on rows)."""
+        return np.asarray(x).take(self.dst, axis=0)
 
     def degree(self) -> np.ndarray:
         return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents)
@@ -151,10 +162,17 @@ class Neighbourhood:
         per_edge = np.asarray(per_edge, dtype=float)
         if not self._unit_weight:
             per_edge = per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1)))
+        if self.n_agents == 1 and len(per_edge) <= _REDUCE_MAX_EDGES:
+            # one receiving agent (an agent process): a plain reduction over the edges, in increasing e as well
+            return np.add.reduce(per_edge, axis=0, keepdims=True)
         n_comp = math.prod(per_edge.shape[1:])
         if n_comp not in self._flat_index:
             self._flat_index[n_comp] = _flat_index(np.asarray(self.dst, dtype=np.intp), n_comp)
         return _segment_sum(per_edge, self._flat_index[n_comp], self.n_agents)
+
+
+# Up to this many terms numpy reduces strictly in order (pairwise summation starts at 8 along a contiguous axis).
+_REDUCE_MAX_EDGES = 7
 
 
 def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
@@ -253,6 +271,9 @@ class Law:
     # -- shared ---------------------------------------------------------------------------------
     def step(self, aux: np.ndarray, nb: Neighbourhood, *, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """One tick: the applied left velocity ξ_k and the next auxiliary state (module docstring)."""
+        if type(self).transport is Law.transport:  # a body-frame aux: the increment h would not be used
+            xi = self.control(aux, nb)
+            return xi, aux + (dt_s * self.gains.k_c) * self.consensus(aux, nb)
         xi, nxt, _ = self.step_with_increment(aux, nb, dt_s=dt_s)
         return xi, nxt
 
@@ -395,9 +416,8 @@ class TCBiInvariant(Law):
     def control(self, aux, nb):
         sigma = nb.sum(nb.own(aux) - self.group.Ad_apply(nb.lam, nb.aux))
         q = self.gains.k_p * self.group.coad(aux, sigma)  # + sign, opposite to Theorem 1 (SPEC.md E14)
-        B = self.actuation.B
         # η ∈ C is invariant under (4B:cons); projecting η as well keeps ξ ∈ C against round-off.
-        return self.actuation.project(aux) + q @ B @ B.T
+        return self.actuation.project(aux) + self.actuation.onto_inputs(q)
 
     def consensus(self, aux, nb):
         return self._cons_plain(aux, nb)

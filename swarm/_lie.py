@@ -11,6 +11,7 @@ identity ``x1·<x2, x3> + [x1, x2]·x3 = 0``.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import ClassVar
 
 import numpy as np
@@ -37,10 +38,6 @@ def _skew(w: np.ndarray) -> np.ndarray:
 
 def _unskew(m: np.ndarray) -> np.ndarray:
     return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], axis=-1)
-
-
-def _mv(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", M, x)
 
 
 # ---- component-major arithmetic -------------------------------------------------------------------------------
@@ -101,12 +98,69 @@ def _cross(a, b) -> tuple:
 
 def _rot_mv(e: np.ndarray, x, d: int) -> tuple:
     """R x for the rotation block of entries `e` of (d, d) matrices."""
-    return tuple(e[i * d] * x[0] + e[i * d + 1] * x[1] + e[i * d + 2] * x[2] for i in range(3))
+    x0, x1, x2 = x[0], x[1], x[2]
+    return (e[0] * x0 + e[1] * x1 + e[2] * x2, e[d] * x0 + e[d + 1] * x1 + e[d + 2] * x2,
+            e[2 * d] * x0 + e[2 * d + 1] * x1 + e[2 * d + 2] * x2)
 
 
 def _rot_mtv(e: np.ndarray, x, d: int) -> tuple:
     """Rᵀ x for the rotation block of entries `e` of (d, d) matrices."""
-    return tuple(e[i] * x[0] + e[d + i] * x[1] + e[2 * d + i] * x[2] for i in range(3))
+    x0, x1, x2 = x[0], x[1], x[2]
+    return (e[0] * x0 + e[d] * x1 + e[2 * d] * x2, e[1] * x0 + e[d + 1] * x1 + e[2 * d + 1] * x2,
+            e[2] * x0 + e[d + 2] * x1 + e[2 * d + 2] * x2)
+
+
+def _rot2_mv(e: np.ndarray, x, d: int) -> tuple:
+    """R x for the 2×2 rotation block of entries `e` of (d, d) matrices."""
+    return (e[0] * x[0] + e[1] * x[1], e[d] * x[0] + e[d + 1] * x[1])
+
+
+def _rot2_mtv(e: np.ndarray, x, d: int) -> tuple:
+    """Rᵀ x for the 2×2 rotation block of entries `e` of (d, d) matrices."""
+    return (e[0] * x[0] + e[d] * x[1], e[1] * x[0] + e[d + 1] * x[1])
+
+
+# ---- small batches --------------------------------------------------------------------------------------------
+# An agent process computes one agent with a few in-edges. There numpy's set-up, ~1 µs per call and tens of calls
+# per operation, costs far more than the arithmetic: a batch of at most _PER_ELEMENT_MAX elements is computed element
+# by element over Python floats instead, by the very formula the large path applies to whole component arrays
+# (a formula indexes, adds and multiplies its components, so it runs on either). Results agree to round-off.
+_PER_ELEMENT_MAX = 16
+
+
+def _apply(formula, out_shape: tuple[int, ...], x: np.ndarray, x_axes: int, y: np.ndarray | None = None,
+           y_axes: int = 0, *, pose: bool = False) -> np.ndarray:
+    """`formula(x[, y])` → the output's components (row-major), over a batch of one or two operands with `x_axes`
+    and `y_axes` trailing axes. `formula` may be a pair (per element, whole batch) where the two differ only in
+    their scalar functions (sin, sqrt, Taylor branches). With `pose`, a large batch comes back component-major
+    (`pose_buffer`). Straight-line code: at one element, its own overhead is a good part of the cost."""
+    per_element, whole = formula if type(formula) is tuple else (formula, formula)
+    x = np.asarray(x, dtype=float)
+    lead = x_lead = x.shape[: x.ndim - x_axes]
+    if y is not None:
+        y = np.asarray(y, dtype=float)
+        y_lead = y.shape[: y.ndim - y_axes]
+        if y_lead != lead:
+            lead = batch_shape(lead, y_lead)
+    size = math.prod(lead)
+    if 0 < size <= _PER_ELEMENT_MAX:
+        if x_lead != lead:
+            x = np.broadcast_to(x, (*lead, *x.shape[len(x_lead):]))
+        xs = x.reshape(size, -1).tolist()
+        if y is None:
+            out = np.array([per_element(r) for r in xs])
+        else:
+            if y_lead != lead:
+                y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
+            out = np.array([per_element(r, q) for r, q in zip(xs, y.reshape(size, -1).tolist(), strict=True)])
+        return out if len(out_shape) == 1 and len(lead) == 1 else out.reshape(*lead, *out_shape)
+    comps = whole(entries(x, x_axes)) if y is None else whole(entries(x, x_axes), entries(y, y_axes))
+    if pose:
+        buf, out = pose_buffer(lead, out_shape[-1])
+        for i, c in enumerate(comps):
+            buf[i] = c
+        return out
+    return _assemble(comps, lead).reshape(*lead, *out_shape)
 
 
 def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
@@ -141,30 +195,45 @@ def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return a, b, c
 
 
-def _rodrigues_into(buf: np.ndarray, d: int, w, theta2: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
-    """Entries of I + a K + b K² (K = [w]×) into a pose buffer of (d, d) matrices, through K² = w wᵀ − θ² I."""
-    aw = [a * wi for wi in w]
-    bw = [b * wi for wi in w]
+def _so3_coeffs_float(theta2: float) -> tuple[float, float, float]:
+    """_so3_coeffs of one angle, given θ², in Python floats."""
+    theta = math.sqrt(theta2)
+    if theta < _SMALL:
+        t2 = theta * theta
+        return (1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0,
+                1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
+    sin_t = math.sin(theta)
+    return sin_t / theta, 2.0 * math.sin(0.5 * theta) ** 2 / (theta * theta), (theta - sin_t) / (theta * theta * theta)
+
+
+def _so3_coeffs_of_square(theta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return _so3_coeffs(np.sqrt(theta2))
+
+
+def _rodrigues(w, theta2, a, b) -> tuple[tuple, tuple, tuple]:
+    """Rows of I + a K + b K² (K = [w]×), through K² = w wᵀ − θ² I."""
+    w0, w1, w2 = w[0], w[1], w[2]
+    aw0, aw1, aw2 = a * w0, a * w1, a * w2
+    bw0, bw1 = b * w0, b * w1
     diag = 1.0 - b * theta2
-    for i in range(3):
-        np.add(diag, bw[i] * w[i], out=buf[i * d + i, ...])
-    s01, s02, s12 = bw[0] * w[1], bw[0] * w[2], bw[1] * w[2]
-    np.subtract(s01, aw[2], out=buf[1, ...])
-    np.add(s01, aw[2], out=buf[d, ...])
-    np.add(s02, aw[1], out=buf[2, ...])
-    np.subtract(s02, aw[1], out=buf[2 * d, ...])
-    np.subtract(s12, aw[0], out=buf[d + 2, ...])
-    np.add(s12, aw[0], out=buf[2 * d + 1, ...])
+    s01, s02, s12 = bw0 * w1, bw0 * w2, bw1 * w2
+    return ((diag + bw0 * w0, s01 - aw2, s02 + aw1),
+            (s01 + aw2, diag + bw1 * w1, s12 - aw0),
+            (s02 - aw1, s12 + aw0, diag + (b * w2) * w2))
+
+
+def _so3_exp_of(coeffs, w) -> tuple:
+    theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    a, b, _ = coeffs(theta2)
+    r0, r1, r2 = _rodrigues(w, theta2, a, b)
+    return (*r0, *r1, *r2)
+
+
+_SO3_EXP = (partial(_so3_exp_of, _so3_coeffs_float), partial(_so3_exp_of, _so3_coeffs_of_square))
 
 
 def _so3_exp(w: np.ndarray) -> np.ndarray:
-    w = np.asarray(w, dtype=float)
-    c = entries(w)
-    theta2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
-    a, b, _ = _so3_coeffs(np.sqrt(theta2))
-    buf, out = pose_buffer(w.shape[:-1], 3)
-    _rodrigues_into(buf, 3, c, theta2, a, b)
-    return out
+    return _apply(_SO3_EXP, (3, 3), w, 1, pose=True)
 
 
 def _so3_log(Q: np.ndarray) -> np.ndarray:
@@ -354,6 +423,14 @@ def _haar_rotations(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndar
     )
 
 
+def _so3_Ad(e, x) -> tuple:
+    return _rot_mv(e, x, 3)
+
+
+def _so3_Ad_inv(e, x) -> tuple:
+    return _rot_mtv(e, x, 3)
+
+
 class SO3(LieGroup):
     """Attitudes. Algebra: ω ∈ R³ with hat(ω) = [ω]×; Ad_Q = Q; <x, y> = −x × y."""
 
@@ -393,19 +470,20 @@ class SO3(LieGroup):
 
     @classmethod
     def bracket(cls, x, y):
-        return np.cross(x, y)
+        return _apply(_cross, (3,), x, 1, y, 1)
 
     @classmethod
     def coad(cls, x, y):
-        return -np.cross(x, y)
+        # −x × y is y × x exactly: a product and its negated difference round the same
+        return _apply(_cross, (3,), y, 1, x, 1)
 
     @classmethod
     def Ad_apply(cls, g, x):
-        return np.einsum("...ij,...j->...i", g, x)
+        return _apply(_so3_Ad, (3,), g, 2, x, 1)
 
     @classmethod
     def Ad_inv_apply(cls, g, x):
-        return np.einsum("...ji,...j->...i", g, x)
+        return _apply(_so3_Ad_inv, (3,), g, 2, x, 1)
 
     @classmethod
     def rotation(cls, g):
@@ -447,6 +525,63 @@ def _se2_V_coeffs(w: np.ndarray, sin_w: np.ndarray | None = None) -> tuple[np.nd
     return a, b
 
 
+def _se2_V_coeffs_float(w: float, sin_w: float) -> tuple[float, float]:
+    """_se2_V_coeffs of one angle, in Python floats."""
+    if abs(w) < _SMALL:
+        w2 = w * w
+        return 1.0 - w2 / 6.0 + w2 * w2 / 120.0, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0
+    return sin_w / w, 2.0 * math.sin(0.5 * w) ** 2 / w
+
+
+def _se2_exp_of(cos, sin, coeffs, x) -> tuple:
+    v1, v2, w = x[0], x[1], x[2]
+    c, s = cos(w), sin(w)
+    a, b = coeffs(w, s)
+    return (c, -s, a * v1 - b * v2, s, c, b * v1 + a * v2, 0.0, 0.0, 1.0)
+
+
+_SE2_EXP = (partial(_se2_exp_of, math.cos, math.sin, _se2_V_coeffs_float),
+            partial(_se2_exp_of, np.cos, np.sin, _se2_V_coeffs))
+
+
+def _se2_Ad(e, x) -> tuple:
+    # Ad_g (v, ω) = (R v − ω J r, ω), summed in the order of the matrix product with Ad(g)
+    v1, v2, w = x[0], x[1], x[2]
+    return (e[0] * v1 + e[1] * v2 + e[5] * w, e[3] * v1 + e[4] * v2 - e[2] * w, w)
+
+
+def _se2_Ad_inv(e, x) -> tuple:
+    # Ad_g⁻¹ (v, ω) = (Rᵀ (v + ω J r), ω), without forming g⁻¹
+    w = x[2]
+    u1, u2 = x[0] - w * e[5], x[1] + w * e[2]
+    return (e[0] * u1 + e[3] * u2, e[1] * u1 + e[4] * u2, w)
+
+
+def _se2_bracket(x, y) -> tuple:
+    return (-x[2] * y[1] + x[1] * y[2], x[2] * y[0] - x[0] * y[2], 0.0)
+
+
+def _se2_coad(x, y) -> tuple:
+    return (x[2] * y[1], -x[2] * y[0], x[1] * y[0] - x[0] * y[1])
+
+
+def _rigid_inverse(e, s: int) -> tuple:
+    """Entries of g⁻¹ = [[Rᵀ, −Rᵀ r], [0, 1]] from entries of an (s+1, s+1) homogeneous pose."""
+    d = s + 1
+    r = [e[i * d + s] for i in range(s)]
+    t = _rot_mtv(e, r, d) if s == 3 else _rot2_mtv(e, r, d)
+    rows = [(*(e[j * d + i] for j in range(s)), -t[i]) for i in range(s)]
+    return (*(x for row in rows for x in row), *([0.0] * s), 1.0)
+
+
+def _se2_inverse(e) -> tuple:
+    return _rigid_inverse(e, 2)
+
+
+def _se3_inverse(e) -> tuple:
+    return _rigid_inverse(e, 3)
+
+
 class SE2(LieGroup):
     """Planar vehicles. Pose [[R_θ, r], [0, 1]]; algebra ξ = (v1, v2, ω)."""
 
@@ -472,20 +607,7 @@ class SE2(LieGroup):
 
     @classmethod
     def exp(cls, x):
-        x = np.asarray(x, dtype=float)
-        v1, v2, w = x[..., 0], x[..., 1], x[..., 2]
-        c, s = np.cos(w), np.sin(w)
-        a, b = _se2_V_coeffs(w, s)
-        buf, out = pose_buffer(x.shape[:-1], 3)
-        buf[0] = c
-        np.negative(s, out=buf[1, ...])
-        buf[2] = a * v1 - b * v2
-        buf[3] = s
-        buf[4] = c
-        buf[5] = b * v1 + a * v2
-        buf[6:8] = 0.0
-        buf[8] = 1.0
-        return out
+        return _apply(_SE2_EXP, (3, 3), x, 1, pose=True)
 
     @classmethod
     def log(cls, g):
@@ -500,9 +622,7 @@ class SE2(LieGroup):
 
     @classmethod
     def inverse(cls, g):
-        g = np.asarray(g, dtype=float)
-        Rt = np.swapaxes(g[..., :2, :2], -1, -2)
-        return _as_homogeneous(Rt, -_mv(Rt, g[..., :2, 2]))
+        return _apply(_se2_inverse, (3, 3), g, 2, pose=True)
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
@@ -515,49 +635,19 @@ class SE2(LieGroup):
 
     @classmethod
     def Ad_apply(cls, g, x):
-        # Ad_g (v, ω) = (R v − ω J r, ω), summed in the order of the matrix product with Ad(g).
-        g = np.asarray(g, dtype=float)
-        x = np.asarray(x, dtype=float)
-        v1, v2, w = x[..., 0], x[..., 1], x[..., 2]
-        out = np.empty((*batch_shape(g.shape[:-2], x.shape[:-1]), 3))
-        out[..., 0] = g[..., 0, 0] * v1 + g[..., 0, 1] * v2 + g[..., 1, 2] * w
-        out[..., 1] = g[..., 1, 0] * v1 + g[..., 1, 1] * v2 - g[..., 0, 2] * w
-        out[..., 2] = w
-        return out
+        return _apply(_se2_Ad, (3,), g, 2, x, 1)
 
     @classmethod
     def Ad_inv_apply(cls, g, x):
-        # Ad_g⁻¹ (v, ω) = (Rᵀ (v + ω J r), ω), without forming g⁻¹.
-        g = np.asarray(g, dtype=float)
-        x = np.asarray(x, dtype=float)
-        w = x[..., 2]
-        u1 = x[..., 0] - w * g[..., 1, 2]
-        u2 = x[..., 1] + w * g[..., 0, 2]
-        out = np.empty((*batch_shape(g.shape[:-2], x.shape[:-1]), 3))
-        out[..., 0] = g[..., 0, 0] * u1 + g[..., 1, 0] * u2
-        out[..., 1] = g[..., 0, 1] * u1 + g[..., 1, 1] * u2
-        out[..., 2] = w
-        return out
+        return _apply(_se2_Ad_inv, (3,), g, 2, x, 1)
 
     @classmethod
     def bracket(cls, x, y):
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        out = np.empty(batch_shape(x.shape, y.shape))
-        out[..., 0] = -x[..., 2] * y[..., 1] + x[..., 1] * y[..., 2]
-        out[..., 1] = x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2]
-        out[..., 2] = 0.0
-        return out
+        return _apply(_se2_bracket, (3,), x, 1, y, 1)
 
     @classmethod
     def coad(cls, x, y):
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        out = np.empty(batch_shape(x.shape, y.shape))
-        out[..., 0] = x[..., 2] * y[..., 1]
-        out[..., 1] = -x[..., 2] * y[..., 0]
-        out[..., 2] = x[..., 1] * y[..., 0] - x[..., 0] * y[..., 1]
-        return out
+        return _apply(_se2_coad, (3,), x, 1, y, 1)
 
     @classmethod
     def Ad(cls, g):
@@ -596,6 +686,50 @@ class SE2(LieGroup):
         return np.arctan2(g[..., 1, 0], g[..., 0, 0])
 
 
+def _se3_exp_of(coeffs, x) -> tuple:
+    v, w = x[0:3], x[3:6]
+    theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    a, b, c = coeffs(theta2)
+    r0, r1, r2 = _rodrigues(w, theta2, a, b)
+    # V v = v + b K v + c K² v with K v = ω × v: two cross products instead of building V.
+    wv = _cross(w, v)
+    wwv = _cross(w, wv)
+    t0, t1, t2 = (v[0] + b * wv[0] + c * wwv[0], v[1] + b * wv[1] + c * wwv[1], v[2] + b * wv[2] + c * wwv[2])
+    return (*r0, t0, *r1, t1, *r2, t2, 0.0, 0.0, 0.0, 1.0)
+
+
+_SE3_EXP = (partial(_se3_exp_of, _so3_coeffs_float), partial(_se3_exp_of, _so3_coeffs_of_square))
+
+
+def _se3_bracket(a, b) -> tuple:
+    v1, w1, v2, w2 = a[0:3], a[3:6], b[0:3], b[3:6]
+    p, q = _cross(w1, v2), _cross(w2, v1)
+    return (p[0] - q[0], p[1] - q[1], p[2] - q[2], *_cross(w1, w2))
+
+
+def _se3_coad(a, b) -> tuple:
+    v, w, v2, w2 = a[0:3], a[3:6], b[0:3], b[3:6]
+    p, q = _cross(v, v2), _cross(w, w2)
+    # −(ω × v2) is v2 × ω exactly: a product and its negated difference round the same.
+    return (*_cross(v2, w), -p[0] - q[0], -p[1] - q[1], -p[2] - q[2])
+
+
+def _se3_Ad(e, c) -> tuple:
+    w = c[3:6]
+    Qw = _rot_mv(e, w, 4)
+    Qv = _rot_mv(e, c[0:3], 4)
+    rQw = _cross((e[3], e[7], e[11]), Qw)
+    return (Qv[0] + rQw[0], Qv[1] + rQw[1], Qv[2] + rQw[2], *Qw)
+
+
+def _se3_Ad_inv(e, c) -> tuple:
+    # Ad_g⁻¹ (v, ω) = (Qᵀ (v − r × ω), Qᵀ ω), without forming g⁻¹.
+    w = c[3:6]
+    rw = _cross((e[3], e[7], e[11]), w)
+    u = (c[0] - rw[0], c[1] - rw[1], c[2] - rw[2])
+    return (*_rot_mtv(e, u, 4), *_rot_mtv(e, w, 4))
+
+
 class SE3(LieGroup):
     """Rigid bodies. Pose [[Q, r], [0, 1]]; algebra ξ = (v, ω) ∈ R⁶."""
 
@@ -619,21 +753,7 @@ class SE3(LieGroup):
 
     @classmethod
     def exp(cls, x):
-        x = np.asarray(x, dtype=float)
-        e = entries(x)
-        v, w = e[:3], e[3:]
-        theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-        a, b, c = _so3_coeffs(np.sqrt(theta2))
-        buf, out = pose_buffer(x.shape[:-1], 4)
-        _rodrigues_into(buf, 4, w, theta2, a, b)
-        # V v = v + b K v + c K² v with K v = ω × v: two cross products instead of building V.
-        wv = _cross(w, v)
-        wwv = _cross(w, wv)
-        for i in range(3):
-            np.add(v[i] + b * wv[i], c * wwv[i], out=buf[4 * i + 3, ...])
-        buf[12:15] = 0.0
-        buf[15] = 1.0
-        return out
+        return _apply(_SE3_EXP, (4, 4), x, 1, pose=True)
 
     @classmethod
     def log(cls, g):
@@ -655,9 +775,7 @@ class SE3(LieGroup):
 
     @classmethod
     def inverse(cls, g):
-        g = np.asarray(g, dtype=float)
-        Qt = np.swapaxes(g[..., :3, :3], -1, -2)
-        return _as_homogeneous(Qt, -_mv(Qt, g[..., :3, 3]))
+        return _apply(_se3_inverse, (4, 4), g, 2, pose=True)
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
@@ -690,43 +808,19 @@ class SE3(LieGroup):
 
     @classmethod
     def bracket(cls, x, y):
-        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        a, b = entries(x), entries(y)
-        v1, w1, v2, w2 = a[:3], a[3:], b[:3], b[3:]
-        p, q = _cross(w1, v2), _cross(w2, v1)
-        lead = batch_shape(x.shape[:-1], y.shape[:-1])
-        return _assemble([p[0] - q[0], p[1] - q[1], p[2] - q[2], *_cross(w1, w2)], lead)
+        return _apply(_se3_bracket, (6,), x, 1, y, 1)
 
     @classmethod
     def coad(cls, x, y):
-        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        a, b = entries(x), entries(y)
-        v, w, v2, w2 = a[:3], a[3:], b[:3], b[3:]
-        p, q = _cross(v, v2), _cross(w, w2)
-        lead = batch_shape(x.shape[:-1], y.shape[:-1])
-        # −(ω × v2) is v2 × ω exactly: a product and its negated difference round the same.
-        return _assemble([*_cross(v2, w), -p[0] - q[0], -p[1] - q[1], -p[2] - q[2]], lead)
+        return _apply(_se3_coad, (6,), x, 1, y, 1)
 
     @classmethod
     def Ad_apply(cls, g, x):
-        g, x = np.asarray(g, dtype=float), np.asarray(x, dtype=float)
-        e, c = entries(g, 2), entries(x)
-        Qw = _rot_mv(e, c[3:], 4)
-        Qv = _rot_mv(e, c[:3], 4)
-        rQw = _cross((e[3], e[7], e[11]), Qw)
-        lead = batch_shape(g.shape[:-2], x.shape[:-1])
-        return _assemble([Qv[0] + rQw[0], Qv[1] + rQw[1], Qv[2] + rQw[2], *Qw], lead)
+        return _apply(_se3_Ad, (6,), g, 2, x, 1)
 
     @classmethod
     def Ad_inv_apply(cls, g, x):
-        # Ad_g⁻¹ (v, ω) = (Qᵀ (v − r × ω), Qᵀ ω), without forming g⁻¹.
-        g, x = np.asarray(g, dtype=float), np.asarray(x, dtype=float)
-        e, c = entries(g, 2), entries(x)
-        w = c[3:]
-        rw = _cross((e[3], e[7], e[11]), w)
-        u = (c[0] - rw[0], c[1] - rw[1], c[2] - rw[2])
-        lead = batch_shape(g.shape[:-2], x.shape[:-1])
-        return _assemble([*_rot_mtv(e, u, 4), *_rot_mtv(e, w, 4)], lead)
+        return _apply(_se3_Ad_inv, (6,), g, 2, x, 1)
 
     @classmethod
     def project(cls, g):

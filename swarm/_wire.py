@@ -183,7 +183,13 @@ class Keys:
 
 
 def _finite(values) -> bool:
-    return all(math.isfinite(x) for x in values)
+    # A sum is finite only if every term is (NaN and ±inf propagate): one C-level pass for the common case; the
+    # element-wise test only runs when the sum is not finite (a bad value, or finite values that overflow it).
+    return math.isfinite(sum(values)) or all(math.isfinite(x) for x in values)
+
+
+_HMAC_BLOCK = 64  # SHA-256's block size (RFC 2104)
+_KEY_CACHE_MAX = 4096  # per-key precomputations kept; keys beyond it (hostile floods) are computed each time
 
 
 @dataclass
@@ -203,10 +209,39 @@ class Channel(Generic[M]):
     def __post_init__(self) -> None:
         self._decoder = msgspec.msgpack.Decoder(AnyMsg)
         self._encoder = msgspec.msgpack.Encoder()
+        fields = set(getattr(self.type, "__struct_fields__", ()))
+        self._has = {name: name in fields for name in ("t_s", "agent", "used", "tick", "seq")}
+        self._lengths = tuple(self.lengths.items())
+        self._inner: dict = {}  # key → SHA-256 state after (K ⊕ ipad) ‖ key ‖ 0: the HMAC's inner hash, per key
+        self._key_agent: dict[str, int | None] = {}
+        if self.secret is not None:
+            k = self.secret if len(self.secret) <= _HMAC_BLOCK else hashlib.sha256(self.secret).digest()
+            k = k.ljust(_HMAC_BLOCK, b"\0")
+            self._ipad = bytes(b ^ 0x36 for b in k)
+            self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in k))
 
     def _tag(self, key: str, body: bytes) -> bytes:
+        """HMAC-SHA256(secret, key ‖ 0 ‖ body), truncated: RFC 2104 written out over hashlib, with the hash states
+        after the padded secret (and, inside, the key) computed once (hmac.new pads and hashes them on every call)."""
         assert self.secret is not None
-        return hmac.new(self.secret, key.encode() + b"\0" + body, hashlib.sha256).digest()[:TAG_BYTES]
+        base = self._inner.get(key)
+        if base is None:
+            base = hashlib.sha256(self._ipad + key.encode() + b"\0")
+            if len(self._inner) < _KEY_CACHE_MAX:
+                self._inner[key] = base
+        inner = base.copy()
+        inner.update(body)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.digest()[:TAG_BYTES]
+
+    def _agent_of_key(self, key: str) -> int | None:
+        agent = self._key_agent.get(key, -1)
+        if agent == -1:
+            agent = Keys.last_segment_int(key, from_end=self.key_agent)
+            if len(self._key_agent) < _KEY_CACHE_MAX:
+                self._key_agent[key] = agent
+        return agent
 
     def encode(self, msg: M, *, key: str) -> bytes:
         """msgpack body, then (with a run secret) a 16-byte HMAC-SHA256 tag binding it to the key it is put on."""
@@ -227,31 +262,31 @@ class Channel(Generic[M]):
             return self._reject(key, "wrong type")
         if msg.v != SCHEMA_VERSION:
             return self._reject(key, "schema version")
-        for name, length in self.lengths.items():
+        for name, length in self._lengths:
             val = getattr(msg, name)
             if len(val) != length:
                 return self._reject(key, f"{name} length")
             if not _finite(val):
                 return self._reject(key, f"{name} non-finite")
-        for name in ("t_s",):
-            if hasattr(msg, name) and not math.isfinite(getattr(msg, name)):
-                return self._reject(key, "t_s non-finite")
+        has = self._has
+        if has["t_s"] and not math.isfinite(msg.t_s):
+            return self._reject(key, "t_s non-finite")
         n = self.n_agents
+        agent = msg.agent if has["agent"] else None
         if n is not None:
-            agent = getattr(msg, "agent", 0)
             if agent is not None and not 0 <= agent < n:
                 return self._reject(key, "agent id")
-            used = getattr(msg, "used", ())
-            if any(not 0 <= j < n for j in used):
+            if has["used"] and any(not 0 <= j < n for j in msg.used):
                 return self._reject(key, "neighbour id")
-        if getattr(msg, "tick", 0) < 0 or getattr(msg, "seq", 0) < 0:
+        tick = msg.tick if has["tick"] else 0
+        seq = msg.seq if has["seq"] else 0
+        if tick < 0 or seq < 0:
             return self._reject(key, "negative counter")
-        if self.max_tick is not None and (getattr(msg, "tick", 0) > self.max_tick
-                                          or getattr(msg, "seq", 0) > self.max_tick):
+        if self.max_tick is not None and (tick > self.max_tick or seq > self.max_tick):
             # one state and one command per tick: a counter beyond the run's length is corrupt or forged
             return self._reject(key, "counter beyond the run")
-        if self.key_agent is not None and key and getattr(msg, "agent", None) is not None:
-            if Keys.last_segment_int(key, from_end=self.key_agent) != msg.agent:
+        if self.key_agent is not None and key and agent is not None:
+            if self._agent_of_key(key) != agent:
                 return self._reject(key, "agent id does not match key")
         if self.check is not None:
             reason = self.check(msg)
@@ -304,26 +339,30 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
     d2, algebra_dim = d * d, n
 
     k = group.space_dim
-    eye = np.eye(k)
-    bottom = np.eye(d)[-1] if d > k else None
+    tol = 1e-6
+    last_row = d * (d - 1)
+    bottom = tuple(float(i == d - 1) for i in range(d)) if d > k else None
+
+    def rotation_ok(g) -> bool:
+        # |RRᵀ − I| ≤ tol on the upper triangle (RRᵀ is symmetric) and det R > 0
+        if k == 3:
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = g[0:3], g[d:d + 3], g[2 * d:2 * d + 3]
+            return (abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0) <= tol and abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0) <= tol
+                    and abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0) <= tol and abs(a0 * b0 + a1 * b1 + a2 * b2) <= tol
+                    and abs(a0 * c0 + a1 * c1 + a2 * c2) <= tol and abs(b0 * c0 + b1 * c1 + b2 * c2) <= tol
+                    and a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) >= 0)
+        (a0, a1), (b0, b1) = g[0:2], g[d:d + 2]
+        return (abs(a0 * a0 + a1 * a1 - 1.0) <= tol and abs(b0 * b0 + b1 * b1 - 1.0) <= tol
+                and abs(a0 * b0 + a1 * b1) <= tol and a0 * b1 - a1 * b0 >= 0)
 
     def pose_ok(msg) -> str | None:
-        # LieGroup.validate, specialised to one matrix: it runs for every pose and state received (~5 µs, not
-        # the ~85 µs of the general batched checks); finiteness was checked already
-        g = np.asarray(msg.g).reshape(d, d)
-        if k:
-            R = g[:k, :k]
-            if np.abs(R @ R.T - eye).max() > 1e-6:
-                return "invalid pose"
-            if k == 3:
-                det = (R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
-                       - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
-                       + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))
-            else:
-                det = R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0]
-            if det < 0:
-                return "invalid pose"
-        if bottom is not None and np.abs(g[-1] - bottom).max() > 1e-6:
+        # LieGroup.validate, specialised to one matrix and written over the message's floats: it runs for every
+        # pose and state received, where numpy's set-up per call would cost more than the arithmetic (finiteness
+        # was checked already)
+        g = msg.g
+        if k and not rotation_ok(g):
+            return "invalid pose"
+        if bottom is not None and any(abs(x - y) > tol for x, y in zip(g[last_row:], bottom, strict=True)):
             return "invalid pose"
         return None
 

@@ -57,6 +57,9 @@ class Decision:
     reason: str | None = None  # why it was dropped: "loss", "burst", "blackout"
 
 
+_DELIVERED_AT_ONCE = Decision(True, 0.0)
+
+
 @dataclass
 class LinkModel:
     """The channel of one directed link j ⇝ k; `decide` must be called with increasing indices."""
@@ -83,6 +86,10 @@ class LinkModel:
                 if p.burst is not None:
                     self._advance_burst(index)  # the burst chain runs on in a blackout
                 return Decision(False, 0.0, "blackout")
+        if p.burst is None and p.loss == 0.0:
+            # nothing to draw for loss (each draw is a pure function of its index: skipping one shifts no other)
+            delay_s = self._delay_s(index)
+            return _DELIVERED_AT_ONCE if delay_s == 0.0 else Decision(True, delay_s)
         u = uniform(self.seed, self.src, self.dst, index, _STREAM_LOSS)
         if p.burst is not None:
             bad = self._advance_burst(index)
