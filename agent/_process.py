@@ -20,7 +20,7 @@ from swarm._node import Node, wall_ns
 from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
-from swarm.wire import Cmd, Pose, State, flat
+from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat
 from topology import LinkFaults, build_in_links, build_schedule, receive
 
 __all__ = ["AgentProcess", "run_agent"]
@@ -176,7 +176,7 @@ class AgentProcess(Node):
 
     # -- one tick ----------------------------------------------------------------------------------
     def _publish_state(self, pose: Pose) -> None:
-        msg = State(v=1, agent=self.k, tick=pose.tick, t_s=pose.t_s, stamp_ns=wall_ns(), seq=self._seq_out,
+        msg = State(v=SCHEMA_VERSION, agent=self.k, tick=pose.tick, t_s=pose.t_s, stamp_ns=wall_ns(), seq=self._seq_out,
                     g=pose.g, aux=flat(self.aux), xi=flat(self.xi_prev))
         self._seq_out += 1
         self._state_pub.put(self.channels["state"].encode(msg, key=self.keys.state(self.k)))
@@ -195,7 +195,7 @@ class AgentProcess(Node):
         self.xi_prev = xi[0]
         for j in sources:
             self.link[j]["used"] += 1
-        return Cmd(v=1, agent=self.k, tick=pose.tick, seq=pose.tick, xi=flat(xi[0]), used=tuple(sources))
+        return Cmd(v=SCHEMA_VERSION, agent=self.k, tick=pose.tick, seq=pose.tick, xi=flat(xi[0]), used=tuple(sources))
 
     def _up(self, tick: int) -> set[int]:
         """In-neighbours whose link to k is up at `tick`: schedule (with scripted events), minus live faults."""

@@ -31,10 +31,12 @@ if __package__ in (None, ""):  # run as a script: make the project importable
 import msgspec
 import zenoh
 
-from swarm._wire import AnyMsg, Cmd, Control, Keys, Pose, State, WorldTick
+from swarm._wire import SCHEMA_VERSION, AnyMsg, Cmd, Control, Keys, Pose, State, WorldTick
 from swarm.scenario import Scenario, load_scenario
 from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, declare_token, open_session
 from topology import build_schedule
+
+V = SCHEMA_VERSION  # every message below is of the current schema unless a test says otherwise
 
 _LATENCY_SAMPLES = 4000
 
@@ -77,7 +79,7 @@ class _Proc:
                 self.cond.notify_all()
 
     def control(self, command: str) -> None:
-        msg = Control(v=1, command=command, t_wall_ns=time.time_ns())
+        msg = Control(v=V, command=command, t_wall_ns=time.time_ns())
         self.session.put(self.keys.control("run"), self.encoder.encode(msg),
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
@@ -130,10 +132,10 @@ class _World(_Proc):
                 latest = dict(self._latest)
             t_s = self.ticks * period
             for k in range(n):
-                self._pose_pubs[k].put(self.encoder.encode(Pose(v=1, agent=k, tick=self.ticks, t_s=t_s, g=self.g[k])))
+                self._pose_pubs[k].put(self.encoder.encode(Pose(v=V, agent=k, tick=self.ticks, t_s=t_s, g=self.g[k])))
             now = time.monotonic()
             xi: list[float] = []
-            adjacency = [0] * (n * n)
+            edges: list[int] = []
             for k in range(n):
                 got = latest.get(k)
                 if got is None or now - got[1] > sc.runtime.stale_after_s:
@@ -142,9 +144,9 @@ class _World(_Proc):
                     continue
                 xi.extend(got[0].xi)
                 for j in got[0].used:
-                    adjacency[k * n + j] = 1
-            tick = WorldTick(v=1, tick=self.ticks, t_s=t_s, g=tuple(x for gk in self.g for x in gk), xi=tuple(xi),
-                             alive=tuple(range(n)), adjacency=tuple(adjacency))
+                    edges += (k, j)
+            tick = WorldTick(v=V, tick=self.ticks, t_s=t_s, g=tuple(x for gk in self.g for x in gk), xi=tuple(xi),
+                             alive=tuple(range(n)), edges=tuple(edges))
             self._tick_pub.put(self.encoder.encode(tick))
             self.ticks += 1
             delay = start + self.ticks * period - time.monotonic()
@@ -212,13 +214,13 @@ class _Agent(_Proc):
                 pose = self._poses[max(self._poses)]
                 self._poses.clear()
                 latest = dict(self._latest)
-            state = State(v=1, agent=self.index, tick=pose.tick, t_s=pose.t_s, stamp_ns=time.time_ns(), seq=seq,
+            state = State(v=V, agent=self.index, tick=pose.tick, t_s=pose.t_s, stamp_ns=time.time_ns(), seq=seq,
                           g=pose.g, aux=self.aux, xi=self.xi)
             seq += 1
             self._state_pub.put(self.encoder.encode(state))
             now = time.time_ns()
             used = tuple(j for j, (_, t_rx) in sorted(latest.items()) if now - t_rx <= timeout_ns)
-            cmd = Cmd(v=1, agent=self.index, tick=pose.tick, seq=pose.tick, xi=self.xi, used=used)
+            cmd = Cmd(v=V, agent=self.index, tick=pose.tick, seq=pose.tick, xi=self.xi, used=used)
             self._cmd_pub.put(self.encoder.encode(cmd))
             self.count("commands sent")
             next_t += period

@@ -1051,7 +1051,7 @@ class Recorder:
     def _assemble(self, ticks: list[int], snap: list[tuple],
                   carry: np.ndarray | None) -> tuple[TickBatch, np.ndarray | None]:
         """The collector's trajectory assembly (coordinator/_run.py), tick by tick. The delivered adjacency is the
-        world's: the `used` of the commands it applied (WorldTick.adjacency), which spares a subscription to
+        world's: the `used` of the commands it applied (WorldTick.edges), which spares a subscription to
         every agent's commands; in lockstep they are the commands of that very tick."""
         n, d = self.n, self.d
         T = len(ticks)
@@ -1062,7 +1062,10 @@ class Recorder:
         lat = np.full((T, n), np.nan)
         valid = self._valid_poses([(i, k, pose) for i, (_, auxes, _) in enumerate(snap)
                                    for k, (_, pose) in auxes.items()])
-        adj = np.asarray([msg.adjacency for msg, _, _ in snap], dtype=np.uint8).reshape(T, n, n)
+        adj = np.zeros((T, n, n), dtype=np.uint8)
+        for i, (msg, _, _) in enumerate(snap):
+            e = np.asarray(msg.edges, dtype=np.intp).reshape(-1, 2)
+            adj[i, e[:, 0], e[:, 1]] = 1
         for i, (msg, auxes, lats) in enumerate(snap):
             alive[i, list(msg.alive)] = True
             g[i] = np.asarray(msg.g).reshape(n, d, d)

@@ -218,7 +218,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def _cmd_fault(args: argparse.Namespace) -> int:
     from coordinator._faults import parse_duration_s, parse_edge, parse_groups, send_fault
-    from swarm.wire import Fault
+    from swarm.wire import SCHEMA_VERSION, Fault
 
     try:
         edge = parse_edge(args.edge) if getattr(args, "edge", None) else None
@@ -234,7 +234,7 @@ def _cmd_fault(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 2
-    fault = Fault(v=1, action=args.command, edge=edge, for_s=for_s, **kw)
+    fault = Fault(v=SCHEMA_VERSION, action=args.command, edge=edge, for_s=for_s, **kw)
     try:
         ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run)
     except (LookupError, TimeoutError) as exc:

@@ -24,7 +24,7 @@ from sim_world._dynamics import integrate
 from swarm._node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher
-from swarm.wire import Cmd, Pose, WorldTick, flat
+from swarm.wire import SCHEMA_VERSION, Cmd, Pose, WorldTick, flat
 from topology import build_schedule
 
 __all__ = ["WorldProcess", "run_world"]
@@ -124,16 +124,14 @@ class WorldProcess(Node):
         t_s = self.tick * self.scenario.dt_s
         enc = self.channels["pose"].encode
         for k in sorted(alive):
-            self._pose_pubs[k].put(enc(Pose(v=1, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
+            self._pose_pubs[k].put(enc(Pose(v=SCHEMA_VERSION, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
                                        key=self.keys.pose(k)))
 
     def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
         n = self.n
-        adj = np.zeros((n, n), dtype=np.uint8)
-        for k, js in used.items():
-            adj[k, list(js)] = 1
-        tick = WorldTick(v=1, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g), xi=flat(xi),
-                         alive=tuple(sorted(alive)), adjacency=tuple(adj.ravel().tolist()))
+        edges = tuple(x for k in sorted(used) for j in used[k] for x in (k, j))
+        tick = WorldTick(v=SCHEMA_VERSION, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g),
+                         xi=flat(xi), alive=tuple(sorted(alive)), edges=edges)
         self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         g_next = integrate(self.group, self.g, xi, dt_s=self.scenario.dt_s)
         # An agent that is gone does not move: its row keeps its last pose.

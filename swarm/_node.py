@@ -104,7 +104,7 @@ class Node:
 
     # -- events ---------------------------------------------------------------------------------------
     def event(self, kind: str, text: str, *, t_s: float = 0.0) -> None:
-        msg = Event(v=1, source=self.name, kind=kind, t_s=t_s, text=text)
+        msg = Event(v=SCHEMA_VERSION, source=self.name, kind=kind, t_s=t_s, text=text)
         self._events.put(self.channels["event"].encode(msg, key=self.keys.events))
 
     def report_counters(self, extra: dict | None = None) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import itertools
 import math
 import os
 import secrets
@@ -27,21 +28,26 @@ __all__ = [
     "SCHEMA_VERSION",
     "Channel",
     "Cmd",
+    "CmdBatch",
     "Control",
     "Event",
     "Fault",
     "Keys",
     "Pose",
+    "PoseBatch",
     "SecretError",
     "State",
+    "StateBatch",
     "WorldTick",
     "channels_for",
     "flat",
+    "format_block",
     "new_secret",
+    "parse_block",
     "run_secret",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: WorldTick carries the delivered edges sparse; batched messages of hosted agents
 TAG_BYTES = 16
 SECRET_ENV = "LIESWARM_SECRET"
 
@@ -92,7 +98,47 @@ class WorldTick(_Msg, tag="tick"):
     g: Floats  # N·d·d
     xi: Floats  # N·n: applied over [tick, tick + 1)
     alive: tuple[int, ...]  # agents integrated this tick
-    adjacency: tuple[int, ...]  # flattened N·N, a[k, j] = 1 when j's state reached k's command
+    # the delivered edges, flattened (k, j) pairs: j's state reached k's command. Sparse: N·N entries per tick
+    # would be a megabyte at N = 1,000.
+    edges: tuple[int, ...]
+
+
+# -- hosted agents (`swarm agent --ids LO-HI`): one process, many agents. Each message is the per-agent message
+# above for every agent of the block, packed into one zenoh sample (one put and one callback per process and tick
+# instead of one per agent); ids, sequence numbers and payloads stay per agent, so a receiver treats each entry
+# exactly as the single message it stands for.
+
+
+class PoseBatch(_Msg, tag="poses"):
+    """World → the process hosting agents LO..HI: each one's own pose at the start of `tick`."""
+
+    tick: int
+    t_s: float
+    agents: tuple[int, ...]  # increasing, all within the block named by the key
+    g: Floats  # len(agents)·d·d
+
+
+class StateBatch(_Msg, tag="states"):
+    """Hosted agents → their out-neighbours (and the recorder): one State per agent of the block."""
+
+    tick: int
+    t_s: float
+    stamp_ns: int
+    agents: tuple[int, ...]
+    seq: tuple[int, ...]  # per agent
+    g: Floats  # len(agents)·d·d
+    aux: Floats  # len(agents)·m
+    xi: Floats  # len(agents)·n
+
+
+class CmdBatch(_Msg, tag="cmds"):
+    """Hosted agents → world: one Cmd per agent of the block."""
+
+    tick: int
+    seq: int
+    agents: tuple[int, ...]
+    xi: Floats  # len(agents)·n
+    used: tuple[tuple[int, ...], ...]  # per agent
 
 
 class Control(_Msg, tag="control"):
@@ -126,8 +172,8 @@ class Event(_Msg, tag="event"):
     text: str
 
 
-AnyMsg = Pose | State | Cmd | WorldTick | Control | Fault | Event
-M = TypeVar("M", Pose, State, Cmd, WorldTick, Control, Fault, Event)
+AnyMsg = Pose | State | Cmd | WorldTick | PoseBatch | StateBatch | CmdBatch | Control | Fault | Event
+M = TypeVar("M", Pose, State, Cmd, WorldTick, PoseBatch, StateBatch, CmdBatch, Control, Fault, Event)
 
 
 @dataclass(frozen=True)
@@ -157,6 +203,16 @@ class Keys:
     def cmd(self, k: int | str) -> str:
         return f"{self.root}/agent/{k}/cmd"
 
+    def poses(self, block: str) -> str:
+        """World → the process hosting `block` (`LO-HI`): its agents' poses."""
+        return f"{self.root}/world/poses/{block}"
+
+    def hosted_state(self, block: str) -> str:
+        return f"{self.root}/hosted/{block}/state"
+
+    def hosted_cmd(self, block: str) -> str:
+        return f"{self.root}/hosted/{block}/cmd"
+
     @property
     def world_tick(self) -> str:
         return f"{self.root}/world/tick"
@@ -182,6 +238,18 @@ class Keys:
             return None
 
 
+def format_block(lo: int, hi: int) -> str:
+    return f"{lo}-{hi}"
+
+
+def parse_block(text: str) -> tuple[int, int] | None:
+    """'LO-HI' → (LO, HI) with 0 ≤ LO ≤ HI, else None."""
+    lo, sep, hi = str(text).partition("-")
+    if not sep or not lo.isdigit() or not hi.isdigit() or int(lo) > int(hi):
+        return None
+    return int(lo), int(hi)
+
+
 def _finite(values) -> bool:
     return all(math.isfinite(x) for x in values)
 
@@ -197,6 +265,10 @@ class Channel(Generic[M]):
     secret: bytes | None = None  # the run secret: every message carries an HMAC of (key, body)
     max_tick: int | None = None  # ticks and sequence numbers beyond this are rejected
     key_agent: int | None = None  # the key segment (from the end) that names the sender: must match msg.agent
+    # batches of hosted agents: field → entries per agent of `agents`; the key segment (from the end) naming
+    # the block LO-HI that every agent of the batch must belong to
+    per_agent: dict[str, int] | None = None
+    key_block: int | None = None
     rejected: Counter = field(default_factory=Counter)  # (key, reason) → count
     accepted: int = 0
 
@@ -227,6 +299,14 @@ class Channel(Generic[M]):
             return self._reject(key, "wrong type")
         if msg.v != SCHEMA_VERSION:
             return self._reject(key, "schema version")
+        if self.per_agent is not None:
+            reason = self._batch_reason(msg, key)
+            if reason is None and self.check is not None:
+                reason = self.check(msg)
+            if reason:
+                return self._reject(key, reason)
+            self.accepted += 1
+            return msg
         for name, length in self.lengths.items():
             val = getattr(msg, name)
             if len(val) != length:
@@ -259,6 +339,43 @@ class Channel(Generic[M]):
                 return self._reject(key, reason)
         self.accepted += 1
         return msg
+
+    def _batch_reason(self, msg, key: str) -> str | None:
+        """The checks of the per-agent message, entry by entry, plus the batch's own: ids increasing, in the block."""
+        agents = msg.agents
+        count = len(agents)
+        block = parse_block(key.split("/")[-self.key_block]) if self.key_block and key else None
+        if self.key_block and key and block is None:
+            return "key names no block"
+        if any(b <= a for a, b in itertools.pairwise(agents)):
+            return "agent ids not increasing"
+        if count and block is not None and not (block[0] <= agents[0] and agents[-1] <= block[1]):
+            return "agent id outside the key's block"
+        if count and self.n_agents is not None and not (0 <= agents[0] and agents[-1] < self.n_agents):
+            return "agent id"
+        for name, width in self.per_agent.items():
+            val = getattr(msg, name)
+            if len(val) != count * width:
+                return f"{name} length"
+            if not _finite(val):
+                return f"{name} non-finite"
+        if not math.isfinite(msg.t_s if hasattr(msg, "t_s") else 0.0):
+            return "t_s non-finite"
+        seqs = msg.seq if isinstance(msg.seq, tuple) else (msg.seq,)
+        if isinstance(msg.seq, tuple) and len(seqs) != count:
+            return "seq length"
+        if msg.tick < 0 or any(q < 0 for q in seqs):
+            return "negative counter"
+        if self.max_tick is not None and (msg.tick > self.max_tick or any(q > self.max_tick for q in seqs)):
+            return "counter beyond the run"
+        used = getattr(msg, "used", None)
+        if used is not None:
+            if len(used) != count:
+                return "used length"
+            n = self.n_agents
+            if n is not None and any(not 0 <= j < n for js in used for j in js):
+                return "neighbour id"
+        return None
 
     def _reject(self, key: str, reason: str) -> None:
         self.rejected[(key, reason)] += 1
@@ -327,14 +444,40 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
             return "invalid pose"
         return None
 
+    def poses_ok(msg) -> str | None:
+        # pose_ok over a batch, vectorised: one max over the stack passes iff every pose passes
+        g = np.asarray(msg.g).reshape(-1, d, d)
+        if not len(g):
+            return None
+        if k:
+            R = g[:, :k, :k]
+            if np.abs(R @ np.swapaxes(R, 1, 2) - eye).max() > 1e-6 or (np.linalg.det(R) < 0).any():
+                return "invalid pose"
+        if bottom is not None and np.abs(g[:, -1] - bottom).max() > 1e-6:
+            return "invalid pose"
+        return None
+
+    def edges_ok(msg) -> str | None:
+        e = msg.edges
+        if len(e) % 2:
+            return "edges length"
+        if e and not (0 <= min(e) and max(e) < n_agents):
+            return "neighbour id"
+        return None
+
     last = None if n_steps is None else n_steps + 1
+    batch = {"max_tick": last, "key_block": 2}  # world/poses/<block>, hosted/<block>/state|cmd
     return {
         "pose": Channel(Pose, {"g": d2}, n_agents, pose_ok, secret, last, key_agent=1),  # world/pose/<k>
         "state": Channel(State, {"g": d2, "aux": aux_dim, "xi": algebra_dim}, n_agents, pose_ok, secret, last,
                          key_agent=2),  # agent/<k>/state
         "cmd": Channel(Cmd, {"xi": algebra_dim}, n_agents, None, secret, last, key_agent=2),  # agent/<k>/cmd
-        "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim,
-                                    "adjacency": n_agents * n_agents}, None, None, secret, last),
+        "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim}, None, edges_ok, secret, last),
+        "poses": Channel(PoseBatch, n_agents=n_agents, check=poses_ok, secret=secret, per_agent={"g": d2},
+                         **{**batch, "key_block": 1}),
+        "states": Channel(StateBatch, n_agents=n_agents, check=poses_ok, secret=secret,
+                          per_agent={"g": d2, "aux": aux_dim, "xi": algebra_dim}, **batch),
+        "cmds": Channel(CmdBatch, n_agents=n_agents, secret=secret, per_agent={"xi": algebra_dim}, **batch),
         "control": Channel(Control, secret=secret),
         "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents), secret=secret),
         "event": Channel(Event, secret=secret),

@@ -10,9 +10,11 @@ import msgspec
 import numpy as np
 
 from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, free_tcp_endpoint, open_session
-from swarm.wire import Channel, Cmd, Control, Event, Keys, Pose, State, WorldTick
+from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Control, Event, Keys, Pose, State, WorldTick
 from tests import _runs as R
 from tests.test_runtime import _Lines, _spawn
+
+V = SCHEMA_VERSION  # every message below is of the current schema unless a test says otherwise
 
 SEED = 20261213
 N_PAYLOADS = 10_000
@@ -26,7 +28,7 @@ def _hostile(rng: np.random.Generator, key: str, signer: Channel, n_agents: int,
     eye = tuple(np.eye(3).ravel().tolist())
     kind = int(rng.integers(0, 11))
     agent = 1
-    good_state = State(v=1, agent=agent, tick=3, t_s=0.03, stamp_ns=0, seq=3, g=eye, aux=(0.1, 0.2, 0.3),
+    good_state = State(v=V, agent=agent, tick=3, t_s=0.03, stamp_ns=0, seq=3, g=eye, aux=(0.1, 0.2, 0.3),
                        xi=(0.0,) * 3)
 
     def sign(msg) -> bytes:
@@ -45,44 +47,44 @@ def _hostile(rng: np.random.Generator, key: str, signer: Channel, n_agents: int,
         cut = body[: int(rng.integers(1, len(body) - 1))]
         return cut + signer._tag(key, cut)  # truncated, then signed: malformed
     if kind == 4:
-        wrong = {"pose": Event(v=1, source="x", kind="y", t_s=0.0, text="z"),
-                 "state": Cmd(v=1, agent=agent, tick=1, seq=1, xi=(0.0,) * 3, used=()),
-                 "cmd": Pose(v=1, agent=agent, tick=1, t_s=0.0, g=eye),
+        wrong = {"pose": Event(v=V, source="x", kind="y", t_s=0.0, text="z"),
+                 "state": Cmd(v=V, agent=agent, tick=1, seq=1, xi=(0.0,) * 3, used=()),
+                 "cmd": Pose(v=V, agent=agent, tick=1, t_s=0.0, g=eye),
                  "tick": good_state, "run": good_state, "events": good_state}
         channel = "pose" if "/pose/" in key else key.rsplit("/", 1)[-1]
         return sign(wrong[channel])  # a valid message of the wrong type for this channel
     bad = [nan, inf, -inf][int(rng.integers(0, 3))]
     if key.endswith("/state"):
         variants = {
-            5: State(v=1, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(bad, 0.0, 0.0), xi=(0.0,) * 3),
-            6: State(v=1, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 7, xi=(0.0,) * 3),
-            7: State(v=1, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=tuple((2 * np.eye(3)).ravel().tolist()),
+            5: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(bad, 0.0, 0.0), xi=(0.0,) * 3),
+            6: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 7, xi=(0.0,) * 3),
+            7: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=tuple((2 * np.eye(3)).ravel().tolist()),
                      aux=(0.0,) * 3, xi=(0.0,) * 3),
-            8: State(v=1, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=2**62, g=eye, aux=(0.0,) * 3, xi=(0.0,) * 3),
-            9: State(v=1, agent=(agent + 1) % n_agents, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 3,
+            8: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=2**62, g=eye, aux=(0.0,) * 3, xi=(0.0,) * 3),
+            9: State(v=V, agent=(agent + 1) % n_agents, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 3,
                      xi=(0.0,) * 3),
             10: State(v=7, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 3, xi=(0.0,) * 3)}
     elif key.endswith("/cmd"):
-        variants = {5: Cmd(v=1, agent=agent, tick=3, seq=3, xi=(bad, 0.0, 0.0), used=()),
-                    6: Cmd(v=1, agent=agent, tick=3, seq=3, xi=(0.0,) * 6, used=()),
-                    7: Cmd(v=1, agent=agent, tick=3, seq=3, xi=(0.0,) * 3, used=(99,)),
-                    8: Cmd(v=1, agent=agent, tick=n_steps + 5, seq=3, xi=(0.0,) * 3, used=()),
-                    9: Cmd(v=1, agent=2, tick=3, seq=3, xi=(0.0,) * 3, used=()),
-                    10: Cmd(v=1, agent=-1, tick=3, seq=3, xi=(0.0,) * 3, used=())}
+        variants = {5: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(bad, 0.0, 0.0), used=()),
+                    6: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(0.0,) * 6, used=()),
+                    7: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(0.0,) * 3, used=(99,)),
+                    8: Cmd(v=V, agent=agent, tick=n_steps + 5, seq=3, xi=(0.0,) * 3, used=()),
+                    9: Cmd(v=V, agent=2, tick=3, seq=3, xi=(0.0,) * 3, used=()),
+                    10: Cmd(v=V, agent=-1, tick=3, seq=3, xi=(0.0,) * 3, used=())}
     elif "/pose/" in key:
-        variants = {5: Pose(v=1, agent=agent, tick=3, t_s=bad, g=eye),
-                    6: Pose(v=1, agent=agent, tick=3, t_s=0, g=eye[:4]),
-                    7: Pose(v=1, agent=agent, tick=3, t_s=0.0, g=tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
-                    8: Pose(v=1, agent=agent, tick=-4, t_s=0.0, g=eye), 9: Pose(v=1, agent=3, tick=3, t_s=0.0, g=eye),
-                    10: Pose(v=1, agent=agent, tick=3, t_s=0.0, g=(bad,) * 9)}
+        variants = {5: Pose(v=V, agent=agent, tick=3, t_s=bad, g=eye),
+                    6: Pose(v=V, agent=agent, tick=3, t_s=0, g=eye[:4]),
+                    7: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
+                    8: Pose(v=V, agent=agent, tick=-4, t_s=0.0, g=eye), 9: Pose(v=V, agent=3, tick=3, t_s=0.0, g=eye),
+                    10: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=(bad,) * 9)}
     elif key.endswith("/tick"):
-        variants = {k: WorldTick(v=1, tick=3, t_s=0.0, g=(bad,) * (9 * n_agents), xi=(0.0,) * (3 * n_agents),
-                                 alive=(), adjacency=(0,) * (n_agents * n_agents)) for k in (5, 6, 7, 8)}
-        variants |= {9: WorldTick(v=1, tick=3, t_s=0.0, g=(0.0,), xi=(), alive=(), adjacency=()),
-                     10: WorldTick(v=1, tick=2**62, t_s=0.0, g=eye * n_agents, xi=(0.0,) * (3 * n_agents),
-                                   alive=(), adjacency=(0,) * (n_agents * n_agents))}
+        variants = {k: WorldTick(v=V, tick=3, t_s=0.0, g=(bad,) * (9 * n_agents), xi=(0.0,) * (3 * n_agents),
+                                 alive=(), edges=()) for k in (5, 6, 7, 8)}
+        variants |= {9: WorldTick(v=V, tick=3, t_s=0.0, g=(0.0,), xi=(), alive=(), edges=()),
+                     10: WorldTick(v=V, tick=2**62, t_s=0.0, g=eye * n_agents, xi=(0.0,) * (3 * n_agents),
+                                   alive=(), edges=())}
     elif key.endswith("/run"):
-        variants = {k: Control(v=2, command="stop", t_wall_ns=0) for k in range(5, 11)}  # a future schema
+        variants = {k: Control(v=V + 1, command="stop", t_wall_ns=0) for k in range(5, 11)}  # a future schema
     else:
         variants = {k: Event(v=0, source="x", kind="lost", t_s=0.0, text="") for k in range(5, 11)}
     return sign(variants[kind])

@@ -224,7 +224,7 @@ def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
     import msgspec
 
     from swarm.transport import LivelinessWatcher, ZenohOptions, free_tcp_endpoint, open_session
-    from swarm.wire import Channel, Cmd, Keys, Pose, State
+    from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Keys, Pose, State
 
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=6.0, seed=SEED)
     endpoint = free_tcp_endpoint()
@@ -233,10 +233,10 @@ def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
     keys = Keys("fuzz-test")
     nan = float("nan")
     enc = msgspec.msgpack.encode
-    messages = [State(v=1, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=10**6, g=(nan,) * 9, aux=(nan,) * 3,
+    messages = [State(v=SCHEMA_VERSION, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=10**6, g=(nan,) * 9, aux=(nan,) * 3,
                       xi=(0.0,) * 3),
-                Cmd(v=1, agent=1, tick=5, seq=10**6, xi=(nan, 0.0, 0.0), used=()),
-                Pose(v=1, agent=1, tick=5, t_s=nan, g=(1.0,) * 9),
+                Cmd(v=SCHEMA_VERSION, agent=1, tick=5, seq=10**6, xi=(nan, 0.0, 0.0), used=()),
+                Pose(v=SCHEMA_VERSION, agent=1, tick=5, t_s=nan, g=(1.0,) * 9),
                 State(v=99, agent=1, tick=5, t_s=0.0, stamp_ns=0, seq=1, g=(0.0,) * 9, aux=(0.0,) * 3, xi=(0.0,) * 3)]
     raw = [b"", b"\x00\xff garbage", b"\x93\x01\x02", enc([1, 2, 3])] + [enc(m) for m in messages]
     targets = [keys.pose(1), keys.state(1), keys.cmd(1), keys.world_tick, keys.control("run"), keys.events]

@@ -7,9 +7,11 @@ import subprocess
 import numpy as np
 
 from swarm.transport import LivelinessWatcher, ZenohOptions, free_tcp_endpoint, open_session
-from swarm.wire import Channel, Cmd, Keys, State, flat
+from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Keys, State, flat
 from tests import _runs as R
 from tests.test_runtime import _Lines, _spawn, assert_matches_reference
+
+V = SCHEMA_VERSION  # every message below is of the current schema unless a test says otherwise
 
 SEED = 20261213
 
@@ -32,10 +34,10 @@ def test_a_foreign_process_without_the_secret_changes_nothing(tmp_path):
             for tick in range(0, 200, 2):
                 for k in range(4):
                     big = flat(np.eye(3))
-                    s.put(keys.state(k), forger.encode(State(v=1, agent=k, tick=tick, t_s=tick * 0.01, stamp_ns=0,
+                    s.put(keys.state(k), forger.encode(State(v=V, agent=k, tick=tick, t_s=tick * 0.01, stamp_ns=0,
                                                              seq=tick, g=big, aux=(5.0, 5.0, 5.0), xi=(0.0,) * 3),
                                                        key=keys.state(k)))
-                    s.put(keys.cmd(k), forger.encode(Cmd(v=1, agent=k, tick=tick, seq=tick, xi=(3.0, 0.0, 0.0),
+                    s.put(keys.cmd(k), forger.encode(Cmd(v=V, agent=k, tick=tick, seq=tick, xi=(3.0, 0.0, 0.0),
                                                          used=()), key=keys.cmd(k)))
                     sent += 2
         assert proc.wait(timeout=120) in (0, 1), lines.text()
