@@ -1,5 +1,6 @@
-"""The agent process: one robot's controller, talking to its peers and the world over zenoh."""
+"""The agent process: one robot's controller (or a block of them), talking to its peers and the world over zenoh."""
 
+from agent._hosted import HostedAgents, parse_ids
 from agent._process import AgentProcess, run_agent
 
-__all__ = ["AgentProcess", "run_agent"]
+__all__ = ["AgentProcess", "HostedAgents", "parse_ids", "run_agent"]

@@ -20,7 +20,7 @@ from swarm._node import Node, wall_ns
 from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
-from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat
+from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat, parse_block
 from topology import LinkFaults, build_in_links, build_schedule, receive
 
 __all__ = ["AgentProcess", "run_agent"]
@@ -70,6 +70,8 @@ class AgentProcess(Node):
                                           express=realtime)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
         self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_neighbours]
+        if self.in_neighbours:  # in-neighbours hosted in a block publish there
+            self._subs.append(self.session.declare_subscriber(self.keys.hosted_state("*"), self._on_states))
         self._subs.append(self.session.declare_subscriber(self.keys.control("fault"), self._on_fault))
         self._tick = 0  # the tick being computed: live faults apply from here
         self._seq_out = 0
@@ -84,11 +86,30 @@ class AgentProcess(Node):
             self._poses[msg.tick] = msg
             self._cond.notify_all()
 
+    def _on_states(self, sample: zenoh.Sample) -> None:
+        """A hosted block's states (`swarm agent --ids`): each entry is taken as that agent's own state message."""
+        key = str(sample.key_expr)
+        block = parse_block(key.split("/")[-2])
+        if block is None or not any(block[0] <= j <= block[1] for j in self.in_neighbours):
+            return  # a block none of whose agents sends to k: not even decoded
+        msg = self.channels["states"].decode(sample.payload.to_bytes(), key=key)
+        if msg is None:
+            return
+        d2, m, n = self.group.matrix_dim ** 2, self.law.aux_dim, self.group.dim
+        for i, j in enumerate(msg.agents):
+            if j in self.link:
+                self._take_state(State(v=msg.v, agent=j, tick=msg.tick, t_s=msg.t_s, stamp_ns=msg.stamp_ns,
+                                       seq=msg.seq[i], g=msg.g[i * d2:(i + 1) * d2], aux=msg.aux[i * m:(i + 1) * m],
+                                       xi=msg.xi[i * n:(i + 1) * n]), self.keys.state(j))
+
     def _on_state(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         msg = self.channels["state"].decode(sample.payload.to_bytes(), key=key)
         if msg is None:
             return
+        self._take_state(msg, key)
+
+    def _take_state(self, msg: State, key: str) -> None:
         j = msg.agent
         if j not in self.link or key != self.keys.state(j):
             self.counters["state from unexpected sender"] += 1

@@ -938,6 +938,7 @@ class Recorder:
         self.subs = [
             s.declare_subscriber(keys.world_tick, self._on_tick),
             s.declare_subscriber(keys.state("*"), self._on_state),
+            s.declare_subscriber(keys.hosted_state("*"), self._on_states),
             s.declare_subscriber(keys.events, self._on_event),
             s.declare_subscriber(keys.control("fault"), self._on_fault),
         ]
@@ -976,6 +977,24 @@ class Recorder:
                     return
                 self.aux[msg.tick][msg.agent] = (msg.aux, msg.g)
                 self.latency[msg.tick][msg.agent] = (now_ns - msg.stamp_ns) / 1e6
+        self.callback_s += time.thread_time() - t0
+
+    def _on_states(self, sample) -> None:
+        """A hosted block's states: each entry is recorded as that agent's own state message would be."""
+        t0 = time.thread_time()
+        now_ns = time.time_ns()
+        msg = self.channels["states"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is not None and msg.tick < self.sc.n_steps:
+            d2, m = self.d * self.d, self.m
+            with self.lock:
+                if msg.tick <= self._last_written:
+                    self.late_messages += len(msg.agents)
+                    return
+                aux, lat = self.aux[msg.tick], self.latency[msg.tick]
+                ms = (now_ns - msg.stamp_ns) / 1e6
+                for i, k in enumerate(msg.agents):
+                    aux[k] = (msg.aux[i * m:(i + 1) * m], msg.g[i * d2:(i + 1) * d2])
+                    lat[k] = ms
         self.callback_s += time.thread_time() - t0
 
     def _on_event(self, sample) -> None:

@@ -86,6 +86,8 @@ class _Collector:
             s.declare_subscriber(node.keys.world_tick, self._on_tick),
             s.declare_subscriber(node.keys.state("*"), self._on_state),
             s.declare_subscriber(node.keys.cmd("*"), self._on_cmd),
+            s.declare_subscriber(node.keys.hosted_state("*"), self._on_states),
+            s.declare_subscriber(node.keys.hosted_cmd("*"), self._on_cmds),
             s.declare_subscriber(node.keys.events, self._on_event),
         ]
 
@@ -117,6 +119,25 @@ class _Collector:
         with self.lock:
             self._aux[msg.tick, msg.agent] = msg.aux
             self.n_messages += 1
+
+    def _on_states(self, sample: zenoh.Sample) -> None:
+        msg = self.node.channels["states"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None or msg.tick >= self.sc.n_steps or not msg.agents:
+            return
+        with self.lock:
+            self._aux[msg.tick, list(msg.agents)] = np.asarray(msg.aux).reshape(len(msg.agents), self.m)
+            self.n_messages += 1
+
+    def _on_cmds(self, sample: zenoh.Sample) -> None:
+        msg = self.node.channels["cmds"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            return
+        with self.lock:
+            if msg.tick >= self.sc.n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
+                return
+            for k, used in zip(msg.agents, msg.used, strict=True):
+                self._adj[msg.tick, k] = 0
+                self._adj[msg.tick, k, list(used)] = 1
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -265,12 +286,14 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
               external: bool = False, show_status: bool = True,
               extra_env: dict | None = None, view: bool = False, ghost: bool = True,
-              record: bool = True) -> RunResult:
+              record: bool = True, agents_per_process: int = 1) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
     if topology not in ("peer", "router"):
         raise ValueError(f"--topology: peer or router, not {topology!r}")
+    if agents_per_process < 1:
+        raise ValueError(f"--agents-per-process: at least 1, got {agents_per_process}")
     run_id = run_id or make_run_id(sc)
     out = Path(out_dir) if out_dir else Path("runs") / run_id
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -321,6 +344,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     # -- end recording
     exit_code = EXIT_OK
     failure = ""
+    hosted_by: dict[int, str] = {}  # agent → the process hosting it, when several share one
+
     def on_fault(query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         msg = node.channels["fault"].decode(payload, key=str(query.key_expr))
@@ -329,7 +354,14 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             query.reply(node.keys.control("fault"), f"error: rejected ({why})".encode())
             return
         text = _describe_fault(msg)
-        if msg.action == "kill":
+        if msg.action == "kill" and msg.agent in hosted_by:
+            # one agent of a block: its host drops it as if its robot had died (tokens withdrawn, nothing sent)
+            proc = procs.get(hosted_by[msg.agent])
+            if proc is None or proc.poll() is not None:
+                query.reply(node.keys.control("fault"), f"error: agent {msg.agent} is not running here".encode())
+                return
+            node.session.put(node.keys.control("fault"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        elif msg.action == "kill":
             proc = procs.get(f"agent-{msg.agent}")
             if proc is None or proc.poll() is not None:
                 query.reply(node.keys.control("fault"), f"error: agent {msg.agent} is not running here".encode())
@@ -352,8 +384,13 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         common = [str(scenario_path), "--run-id", run_id, "--clock", clock, *child_z]
         checkpoint = out / "world.ckpt.npz"
         cmds = {"world": [*base, "world", *common, "--checkpoint", str(checkpoint)]}
-        for k in range(sc.n_agents):
-            cmds[f"agent-{k}"] = [*base, "agent", "--id", str(k), *common]
+        for lo in range(0, sc.n_agents, agents_per_process):
+            hi = min(sc.n_agents, lo + agents_per_process) - 1
+            if agents_per_process == 1:
+                cmds[f"agent-{lo}"] = [*base, "agent", "--id", str(lo), *common]
+            else:
+                cmds[f"agents-{lo}-{hi}"] = [*base, "agent", "--ids", f"{lo}-{hi}", *common]
+                hosted_by |= dict.fromkeys(range(lo, hi + 1), f"agents-{lo}-{hi}")
         for name, cmd in cmds.items():
             if external:
                 break  # the world and the agents were started elsewhere (other hosts, compose services)
@@ -518,13 +555,14 @@ def _link_table(sc: Scenario, col: _Collector) -> dict:
     links, latency = [], []
     for k in range(sc.n_agents):
         c = counters.get(f"agent/{k}", {})
-        latency += c.get("latency_ms", [])
         for j, v in sorted(c.get("links", {}).items(), key=lambda kv: int(kv[0])):
             ch = v.get("channel", {})
             links.append({"src": int(j), "dst": k, "sent": sent[int(j)], "received": v["received"],
                           "used": v["used"], "dropped_zenoh": v["zenoh_dropped"],
                           "dropped_channel": sum(c for why, c in ch.items() if why.startswith("dropped")),
                           "channel": ch})  # reordered states are counted there, as "dropped: out of order"
+    for c in counters.values():  # agents, and hosts (one sample stream per process: they hear batches once)
+        latency += c.get("latency_ms", [])
     rejected = {src: c.get("rejected", {}) for src, c in counters.items() if c.get("rejected")}
     other = {src: c.get("counters", {}) for src, c in counters.items()}
     missing = sorted({"world", *(f"agent/{k}" for k in range(sc.n_agents))} - set(counters) -

@@ -141,6 +141,12 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from swarm.transport import ZenohOptions
 
     sc = load_scenario(args.scenario)
+    if args.ids is not None:
+        return _cmd_hosted(args, sc)
+    if args.id is None:
+        print("swarm agent: give --id K (one agent) or --ids LO-HI (a block of agents in this process)",
+              file=sys.stderr)
+        return 2
     if not 0 <= args.id < sc.n_agents:
         print(f"swarm agent: --id {args.id}: the scenario has agents 0..{sc.n_agents - 1}", file=sys.stderr)
         return 2
@@ -155,6 +161,25 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         return 3 if agent.counters["stalls"] else 0
 
 
+def _cmd_hosted(args: argparse.Namespace, sc) -> int:
+    from agent import HostedAgents, parse_ids
+    from swarm.transport import ZenohOptions
+
+    try:
+        ids = parse_ids(args.ids, sc.n_agents)
+        if args.rejoin:
+            raise ValueError("--rejoin: a hosted block cannot rejoin; restart its agents one by one with --id")
+        host = HostedAgents(sc, ids=ids, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
+                            clock=args.clock or sc.runtime.clock)
+    except ValueError as exc:
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
+    with host:
+        _child_signals(host)
+        host.run()
+        return 3 if host.counters["stalls"] else 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from coordinator._run import run_swarm
     from swarm.scenario import load_scenario
@@ -163,7 +188,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
                            topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
-                           view=args.view, ghost=not args.no_ghost, external=args.external)
+                           view=args.view, ghost=not args.no_ghost, external=args.external,
+                           agents_per_process=args.agents_per_process)
     except ValueError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return 2
@@ -312,6 +338,8 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--external", action="store_true",
                    help="do not spawn: coordinate a world and N agents started elsewhere (other hosts, compose); "
                         "they must share $LIESWARM_SECRET and the run id")
+    s.add_argument("--agents-per-process", type=int, default=1, metavar="M",
+                   help="host M agents in each agent process (`swarm agent --ids`; default 1: one process each)")
     s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
     s.add_argument("--no-ghost", action="store_true",
                    help="do not draw the reference run of the same scenario as a faint ghost")
@@ -367,7 +395,10 @@ def _build_parser() -> argparse.ArgumentParser:
         s = sub.add_parser(name, help=text)
         s.add_argument("scenario")
         if name == "agent":
-            s.add_argument("--id", type=int, required=True, help="agent index, 0..N-1")
+            who = s.add_mutually_exclusive_group(required=True)
+            who.add_argument("--id", type=int, help="agent index, 0..N-1")
+            who.add_argument("--ids", metavar="LO-HI",
+                             help="host agents LO..HI (inclusive) in this one process, batched per tick")
             s.add_argument("--rejoin", action="store_true",
                            help="join a run under way (realtime): no start signal; aux re-initialised (README)")
         else:

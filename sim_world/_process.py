@@ -24,7 +24,7 @@ from sim_world._dynamics import integrate
 from swarm._node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher
-from swarm.wire import SCHEMA_VERSION, Cmd, Pose, WorldTick, flat
+from swarm.wire import SCHEMA_VERSION, Cmd, Pose, PoseBatch, WorldTick, flat, format_block, parse_block
 from topology import build_schedule
 
 __all__ = ["WorldProcess", "run_world"]
@@ -61,6 +61,8 @@ class WorldProcess(Node):
         self._last_checkpoint = 0.0
         self._stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.schedule = build_schedule(sc)
+        self._blocks: set[tuple[int, int]] = set()  # before the session: liveliness callbacks start with it
+        self._block_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
         super().__init__(sc, role="world", index=0, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
         # Lockstep: a lost pose would stall the tick. Realtime: the next pose supersedes a dropped one.
@@ -69,7 +71,11 @@ class WorldProcess(Node):
                            for k in range(n)]
         # The truth feed is what the recording is made of: it must not lose ticks.
         self._tick_pub = declare_publisher(self.session, self.keys.world_tick, congestion="block")
+        self._pose_congestion, self._express = congestion, realtime
         self._cmd_sub = self.session.declare_subscriber(self.keys.cmd("*"), self._on_cmd)
+        # processes hosting many agents (`swarm agent --ids LO-HI`) announce their block with a token; their
+        # agents' poses go out as one batch per block and tick, their commands come in the same way
+        self._cmds_sub = self.session.declare_subscriber(self.keys.hosted_cmd("*"), self._on_cmds)
         self._act = self.law.actuation
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -83,16 +89,35 @@ class WorldProcess(Node):
         if self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:
             self.channels["cmd"].rejected[(key, "outside actuation set C")] += 1
             return
+        self._accept(msg, key)
+
+    def _on_cmds(self, sample: zenoh.Sample) -> None:
+        """A hosted block's commands: each entry is judged as the agent's own command would be."""
+        key = str(sample.key_expr)
+        msg = self.channels["cmds"].decode(sample.payload.to_bytes(), key=key)
+        if msg is None or not msg.agents:
+            return
+        n = self.group.dim
+        xi = np.asarray(msg.xi).reshape(-1, n)
+        outside = self._act.residual(xi) > _C_TOL
+        for i, k in enumerate(msg.agents):
+            if outside[i]:
+                self.channels["cmds"].rejected[(key, "outside actuation set C")] += 1
+                continue
+            self._accept(Cmd(v=msg.v, agent=k, tick=msg.tick, seq=msg.seq, xi=msg.xi[i * n:(i + 1) * n],
+                             used=msg.used[i]), key)
+
+    def _accept(self, msg: Cmd, key: str) -> None:
         with self._cond:
             if self.clock == "lockstep":
                 if msg.tick != self.tick:
-                    self.channels["cmd"].rejected[(key, "not for the current tick")] += 1
+                    self._reject_cmd(key, "not for the current tick")
                     return
                 self._cmds[msg.agent] = msg
             else:
                 if msg.tick < self.tick - self._stale_ticks:
                     # computed from a pose long gone (an agent resuming from a stall works through its backlog)
-                    self.channels["cmd"].rejected[(key, "computed from a stale pose")] += 1
+                    self._reject_cmd(key, "computed from a stale pose")
                     return
                 prev = self._latest.get(msg.agent)
                 if prev is not None and msg.seq <= prev[0].seq:
@@ -101,11 +126,20 @@ class WorldProcess(Node):
                 self._latest[msg.agent] = (msg, time.monotonic())
             self._cond.notify_all()
 
+    def _reject_cmd(self, key: str, reason: str) -> None:
+        self.channels["cmds" if "/hosted/" in key else "cmd"].rejected[(key, reason)] += 1
+
     def on_stop(self) -> None:
         with self._cond:
             self._cond.notify_all()
 
     def on_liveliness(self, key: str, alive: bool) -> None:
+        if key.startswith(self.keys.alive("host", "")):
+            block = parse_block(key.rsplit("/", 1)[-1])
+            if block is not None and block[1] < self.n:
+                with self._cond:
+                    (self._blocks.add if alive else self._blocks.discard)(block)
+            return
         if key.startswith(self.keys.alive("agent", "")):
             k = self.keys.last_segment_int(key)
             if k is None or not 0 <= k < self.n or k in self.schedule.scripted_kills():
@@ -122,8 +156,24 @@ class WorldProcess(Node):
     # -- one tick ----------------------------------------------------------------------------------
     def _publish_poses(self, alive: set[int]) -> None:
         t_s = self.tick * self.scenario.dt_s
+        with self._cond:
+            blocks = sorted(self._blocks)
+        single = set(alive)
+        for lo, hi in blocks:
+            ids = [k for k in range(lo, hi + 1) if k in single]
+            single -= set(ids)
+            if not ids:
+                continue
+            pub = self._block_pubs.get((lo, hi))
+            if pub is None:
+                pub = self._block_pubs[(lo, hi)] = declare_publisher(
+                    self.session, self.keys.poses(format_block(lo, hi)), congestion=self._pose_congestion,
+                    express=self._express)
+            key = self.keys.poses(format_block(lo, hi))
+            pub.put(self.channels["poses"].encode(
+                PoseBatch(v=SCHEMA_VERSION, tick=self.tick, t_s=t_s, agents=tuple(ids), g=flat(self.g[ids])), key=key))
         enc = self.channels["pose"].encode
-        for k in sorted(alive):
+        for k in sorted(single):
             self._pose_pubs[k].put(enc(Pose(v=SCHEMA_VERSION, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
                                        key=self.keys.pose(k)))
 
@@ -233,6 +283,7 @@ class WorldProcess(Node):
 
     def close(self) -> None:
         self._cmd_sub.undeclare()
+        self._cmds_sub.undeclare()
         super().close()
 
 

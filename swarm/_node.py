@@ -103,8 +103,9 @@ class Node:
         return self.keys.alive("agent", k)
 
     # -- events ---------------------------------------------------------------------------------------
-    def event(self, kind: str, text: str, *, t_s: float = 0.0) -> None:
-        msg = Event(v=SCHEMA_VERSION, source=self.name, kind=kind, t_s=t_s, text=text)
+    def event(self, kind: str, text: str, *, t_s: float = 0.0, source: str | None = None) -> None:
+        """`source`: a process hosting many agents speaks for each of them as `agent/K`."""
+        msg = Event(v=SCHEMA_VERSION, source=source or self.name, kind=kind, t_s=t_s, text=text)
         self._events.put(self.channels["event"].encode(msg, key=self.keys.events))
 
     def report_counters(self, extra: dict | None = None) -> None:

@@ -361,8 +361,9 @@ class Channel(Generic[M]):
                 return f"{name} non-finite"
         if not math.isfinite(msg.t_s if hasattr(msg, "t_s") else 0.0):
             return "t_s non-finite"
-        seqs = msg.seq if isinstance(msg.seq, tuple) else (msg.seq,)
-        if isinstance(msg.seq, tuple) and len(seqs) != count:
+        seq = getattr(msg, "seq", ())
+        seqs = seq if isinstance(seq, tuple) else (seq,)
+        if isinstance(seq, tuple) and hasattr(msg, "seq") and len(seqs) != count:
             return "seq length"
         if msg.tick < 0 or any(q < 0 for q in seqs):
             return "negative counter"

@@ -1,0 +1,130 @@
+"""Hosted mode (`swarm agent --ids LO-HI`): many agents in one process, batched per tick, each with its own
+identity. Real processes, real zenoh on loopback; the reference swarm is the oracle."""
+
+from __future__ import annotations
+
+import subprocess
+
+import msgspec
+import numpy as np
+import pytest
+
+from swarm.scenario import Scenario
+from swarm.transport import free_tcp_endpoint
+from swarm.wire import SCHEMA_VERSION, CmdBatch, Keys, PoseBatch, StateBatch, channels_for
+from tests import _runs as R
+from tests.test_runtime import CHANNELS, LAW_SCENARIOS, assert_matches_reference
+
+SEED = 20261213
+print(f"hosted tests: seed {SEED}")
+
+
+@pytest.mark.parametrize("law", sorted(LAW_SCENARIOS))
+def test_hosted_lockstep_equals_reference(law, tmp_path):
+    # blocks 0-3 and 4-5: links inside a block are handed over in memory, links across go over zenoh
+    sc = R.scenario(LAW_SCENARIOS[law], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "4")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    _, summary = assert_matches_reference(sc, out)
+    assert set(summary["exit_codes"]) == {"world", "agents-0-3", "agents-4-5"}
+    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+    # each hosted agent reports as itself: every link of the schedule's union, its own counters
+    links = summary["links"]
+    assert links and all(link["dropped_zenoh"] == 0 and link["received"] == link["sent"] for link in links)
+    assert summary["counters_missing"] == []
+    assert all(summary["counters"][f"agent/{k}"]["states sent"] == sc.n_steps for k in range(6))
+
+
+@pytest.mark.parametrize("channel", sorted(CHANNELS))
+def test_hosted_lockstep_equals_reference_under_loss_delay_and_faults(channel, tmp_path):
+    """Every link keeps its own seeded channel model inside a host: the same decisions as the reference."""
+    sc = R.scenario(LAW_SCENARIOS["se2_steering"], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    sc = msgspec.convert(msgspec.to_builtins(sc) | CHANNELS[channel], Scenario)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "3")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    tr, summary = assert_matches_reference(sc, out)
+    assert sum(link["dropped_channel"] for link in summary["links"]) > 0 and tr.adjacency.sum() > 0
+
+
+def test_hosted_and_separate_agents_mix_in_one_run(tmp_path):
+    """A block of four in one process, agents 4 and 5 on their own: the run equals the reference."""
+    sc = R.scenario(LAW_SCENARIOS["tc_general"], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    path = R.write(sc, tmp_path)
+    run_id = "hosted-mix"
+    endpoint = free_tcp_endpoint()
+    env = R.env(tmp_path) | {"LIESWARM_SECRET": "ab" * 32}
+    common = [str(path), "--run-id", run_id, "--clock", "lockstep", "-m", "peer", "-e", endpoint,
+              "-l", "tcp/127.0.0.1:0"]
+    children = [subprocess.Popen(R.swarm_cmd(*cmd, *common), env=env, cwd=R.ROOT, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.STDOUT)
+                for cmd in (["world"], ["agent", "--ids", "0-3"], ["agent", "--id", "4"], ["agent", "--id", "5"])]
+    out = tmp_path / "run"
+    try:
+        coord = subprocess.run(R.swarm_cmd("run", str(path), "--external", "--run-id", run_id, "--listen", endpoint,
+                                           "--out", str(out), "--clock", "lockstep", "--no-ghost"),
+                               env=env, cwd=R.ROOT, capture_output=True, text=True, timeout=180)
+        assert coord.returncode in (0, 1), coord.stdout + coord.stderr
+        assert [c.wait(timeout=30) for c in children] == [0, 0, 0, 0]
+    finally:
+        for c in children:
+            if c.poll() is None:
+                c.kill()
+    _, summary = assert_matches_reference(sc, out)
+    assert summary["counters_missing"] == []
+    hosted = {k for k in range(6) if summary["counters"][f"agent/{k}"].get("states sent") == sc.n_steps}
+    assert hosted == set(range(6))
+
+
+def test_hosted_realtime_coordinates(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=20.0, seed=SEED)
+    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--agents-per-process", "4", "--no-ghost")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    tr, summary = R.load(out)
+    assert summary["convergence"]["coordinated"]
+    assert tr.adjacency.sum() > 0
+    assert all(summary["counters"][f"agent/{k}"]["commands sent"] > 0 for k in range(8))
+
+
+def test_bad_ids_are_a_clear_error(tmp_path):
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6)
+    path = R.write(sc, tmp_path)
+    env = R.env(tmp_path) | {"LIESWARM_SECRET": "ab" * 32}
+    for ids, why in (("3-9", "agents 0..5"), ("4-2", "larger than the last"), ("a-b", "a block of agents")):
+        p = subprocess.run(R.swarm_cmd("agent", str(path), "--ids", ids, "--run-id", "x"), env=env, cwd=R.ROOT,
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and why in p.stderr, p.stderr
+
+
+def test_batches_are_validated_entry_by_entry():
+    from swarm.lie import SO3
+
+    n, m = 6, 3
+    ch = channels_for(SO3, n_agents=n, aux_dim=m, secret=None, n_steps=100)
+    keys = Keys("batch")
+    eye = tuple(np.eye(3).ravel().tolist())
+    V = SCHEMA_VERSION
+
+    def states(**kw):
+        base = dict(v=V, tick=1, t_s=0.01, stamp_ns=0, agents=(0, 1), seq=(1, 1), g=eye * 2, aux=(0.0,) * 6,
+                    xi=(0.0,) * 6)
+        return ch["states"]._encoder.encode(StateBatch(**(base | kw)))
+
+    key = keys.hosted_state("0-3")
+    assert ch["states"].decode(states(), key=key) is not None
+    bad = {"agent id outside the key's block": (states(agents=(3, 4)), key),
+           "agent ids not increasing": (states(agents=(1, 0)), key),
+           "g length": (states(g=eye), key),
+           "aux non-finite": (states(aux=(float("nan"),) * 6), key),
+           "seq length": (states(seq=(1,)), key),
+           "invalid pose": (states(g=eye + tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())), key),
+           "key names no block": (states(), keys.hosted_state("zero")),
+           "counter beyond the run": (states(tick=10**6), key)}
+    for reason, (payload, k) in bad.items():
+        assert ch["states"].decode(payload, key=k) is None
+        assert ch["states"].rejected[(k, reason)] == 1, (reason, dict(ch["states"].rejected))
+    cmds = ch["cmds"]._encoder.encode(CmdBatch(v=V, tick=1, seq=1, agents=(2, 3), xi=(0.0,) * 6, used=((1,), (9,))))
+    assert ch["cmds"].decode(cmds, key=keys.hosted_cmd("0-3")) is None
+    assert ch["cmds"].rejected[(keys.hosted_cmd("0-3"), "neighbour id")] == 1
+    poses = ch["poses"]._encoder.encode(PoseBatch(v=V, tick=1, t_s=0.0, agents=(4,), g=eye))
+    assert ch["poses"].decode(poses, key=keys.poses("0-3")) is None
+    assert ch["poses"].decode(poses, key=keys.poses("4-5")) is not None
