@@ -368,7 +368,8 @@ class HostedAgents(Node):
 
     def _active(self, agents: np.ndarray, tick: int) -> np.ndarray:
         """The hosted agents computed at `tick`: in the world's batch, not gone; scripted and live kills leave."""
-        for k in sorted(self.schedule.killed_at(tick) & set(agents.tolist())):
+        # the world stops a scripted kill's agent at its tick (it is no longer in the batch): so does the host
+        for k in sorted(self.schedule.killed_at(tick) & set(self.ids.tolist())):
             self._leave_agent(k, tick, "scripted kill")
         for k in sorted(getattr(self, "_gone_pending", set())):
             self._leave_agent(k, tick, "killed (swarm kill)")

@@ -716,6 +716,67 @@ def _steps_ceil(x_s: float, dt_s: float) -> int:
     return math.ceil(x_s / dt_s - _GRID_TOL)
 
 
+_DENSE_ROOTS_MAX_N = 64  # above this, reachability by graph search (O(N + E)) beats squaring N×N matrices
+
+
+def _roots_of_graph(edges: np.ndarray) -> np.ndarray:
+    """Roots of one digraph, edges (N, N) bool with edges[k, j] ⇔ j ⇝ k."""
+    k_idx, j_idx = np.nonzero(edges)
+    return _roots_from_edges(edges.shape[-1], k_idx, j_idx)
+
+
+def _roots_from_edges(n: int, k_idx: np.ndarray, j_idx: np.ndarray) -> np.ndarray:
+    """Roots of the digraph on n vertices with edges j_idx[e] ⇝ k_idx[e], by graph search: the last vertex a
+    depth-first search over the whole graph finishes reaches every vertex if any vertex does (a "mother
+    vertex"); the roots are then exactly the vertices that reach it."""
+    order = np.argsort(j_idx, kind="stable")
+    out_ptr = np.searchsorted(j_idx[order], np.arange(n + 1))
+    out_to = k_idx[order].tolist()
+    out_ptr = out_ptr.tolist()
+    seen = bytearray(n)
+    last = 0
+    for s in range(n):
+        if seen[s]:
+            continue
+        seen[s] = 1
+        stack = [(s, out_ptr[s])]
+        while stack:
+            v, i = stack[-1]
+            if i < out_ptr[v + 1]:
+                stack[-1] = (v, i + 1)
+                w = out_to[i]
+                if not seen[w]:
+                    seen[w] = 1
+                    stack.append((w, out_ptr[w]))
+            else:
+                stack.pop()
+        last = s  # the root of the last search tree finishes last
+    roots = np.zeros(n, dtype=bool)
+    reach = bytearray(n)
+    reach[last] = 1
+    todo = [last]
+    while todo:
+        v = todo.pop()
+        for w in out_to[out_ptr[v]:out_ptr[v + 1]]:
+            if not reach[w]:
+                reach[w] = 1
+                todo.append(w)
+    if sum(reach) < n:
+        return roots
+    in_order = np.argsort(k_idx, kind="stable")
+    in_ptr = np.searchsorted(k_idx[in_order], np.arange(n + 1)).tolist()
+    in_from = j_idx[in_order].tolist()
+    roots[last] = True
+    todo = [last]
+    while todo:
+        v = todo.pop()
+        for w in in_from[in_ptr[v]:in_ptr[v + 1]]:
+            if not roots[w]:
+                roots[w] = True
+                todo.append(w)
+    return roots
+
+
 def _roots(edges: np.ndarray) -> np.ndarray:
     """Roots per window: edges (M, N, N) bool with edges[m, k, j] ⇔ j ⇝ k; returns (M, N) bool."""
     m, n = edges.shape[0], edges.shape[-1]
@@ -725,6 +786,9 @@ def _roots(edges: np.ndarray) -> np.ndarray:
     new = np.ones(m, dtype=bool)
     new[1:] = np.any(edges[1:] != edges[:-1], axis=(-2, -1))
     first = np.nonzero(new)[0]
+    if n > _DENSE_ROOTS_MAX_N:
+        roots = np.stack([_roots_of_graph(edges[i]) for i in first])
+        return roots[np.cumsum(new) - 1]
     reach = (edges[first] | np.eye(n, dtype=bool)).astype(np.float32)
     # Squaring I + A doubles the path length covered; ⌈log2 N⌉ squarings reach every path, often fewer do.
     for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
@@ -751,6 +815,27 @@ def _window_edges(on: np.ndarray, W: int, delta_steps: int, contiguous: bool) ->
     np.cumsum(run, axis=0, out=rsum[1:])
     span = W - delta_steps + 1
     return (rsum[span:] - rsum[: run.shape[0] - span + 1]) > 0
+
+
+def _window_roots(a: np.ndarray, W: int, delta_steps: int, contiguous: bool, chunk_mb: float):
+    """(first window start, roots (windows, N)) in chunks over the window starts of a (T, N, N) link record."""
+    T, n = a.shape[0], a.shape[1]
+    n_windows = T - W + 1
+    if n > _DENSE_ROOTS_MAX_N:
+        # A large swarm's links are few next to N·N: work on the links that are ever on, (T, E), not (T, N, N).
+        k_u, j_u = np.nonzero(a.any(axis=0))
+        win = _window_edges(a[:, k_u, j_u], W, delta_steps, contiguous)  # (n_windows, E)
+        new = np.ones(n_windows, dtype=bool)
+        new[1:] = np.any(win[1:] != win[:-1], axis=1)
+        distinct = [_roots_from_edges(n, k_u[win[i]], j_u[win[i]]) for i in np.flatnonzero(new)]
+        yield 0, np.stack(distinct)[np.cumsum(new) - 1]
+        return
+    # Chunk over window starts (with the W samples each chunk needs) to bound the prefix-sum arrays.
+    budget = max(1, int(chunk_mb * 1e6 / (8.0 * n * n)))
+    step = max(budget - W, budget // 2, 1)
+    for s in range(0, n_windows, step):
+        e = min(n_windows, s + step)
+        yield s, _roots(_window_edges(a[s : e + W - 1], W, delta_steps, contiguous))
 
 
 def uniform_connectivity(
@@ -790,12 +875,7 @@ def uniform_connectivity(
     n_windows = T - W + 1
     common = np.ones(n, dtype=bool)
     first_fail = first_rootless = None
-    # Chunk over window starts (with the W samples each chunk needs) to bound the prefix-sum arrays.
-    budget = max(1, int(chunk_mb * 1e6 / (8.0 * n * n)))
-    step = max(budget - W, budget // 2, 1)
-    for s in range(0, n_windows, step):
-        e = min(n_windows, s + step)
-        roots = _roots(_window_edges(a[s : e + W - 1], W, delta_steps, contiguous))
+    for s, roots in _window_roots(a, W, delta_steps, contiguous, chunk_mb):
         if first_rootless is None:
             bad = np.nonzero(~roots.any(axis=-1))[0]
             if len(bad):

@@ -449,3 +449,31 @@ def test_connectivity_speed(rng):
     elapsed = time.perf_counter() - t0
     assert rep.n_windows == 6000 - 300 + 1
     assert elapsed < 3.0  # ≈ 0.1 s here; generous for loaded CI machines
+
+
+def test_uniform_connectivity_by_graph_search_equals_the_dense_check(monkeypatch):
+    """Above a few dozen agents the check works on link lists and graph search instead of N×N matrix powers
+    (a thousand agents would need gigabytes): both must give the same verdict, roots and failing window."""
+    from swarm import _metrics as M
+
+    rng = np.random.default_rng(20261213)
+    print("seed 20261213")
+    for trial in range(60):
+        n = int(rng.integers(2, 10))
+        T = int(rng.integers(3, 30))
+        a = (rng.random((T, n, n)) < rng.uniform(0.05, 0.6)).astype(np.uint8)
+        kw = dict(dt_s=0.1, window_s=0.1 * int(rng.integers(1, T + 1)), delta_s=0.1 * int(rng.integers(1, 3)),
+                  contiguous=bool(trial % 2))
+        dense = uniform_connectivity(a, **kw)
+        monkeypatch.setattr(M, "_DENSE_ROOTS_MAX_N", 1)
+        sparse = uniform_connectivity(a, **kw)
+        monkeypatch.setattr(M, "_DENSE_ROOTS_MAX_N", 64)
+        assert sparse == dense, (trial, a, kw)
+    # a ring of a thousand: every agent a root, found without an N×N reachability matrix
+    n = 1000
+    ring = np.zeros((5, n, n), dtype=np.uint8)
+    ring[:, (np.arange(n) + 1) % n, np.arange(n)] = 1
+    rep = uniform_connectivity(ring, dt_s=0.1, window_s=0.2, delta_s=0.1)
+    assert rep.connected and rep.common_roots == list(range(n))
+    ring[:, 0, n - 1] = 0  # a path now: only agent 0 reaches everyone
+    assert uniform_connectivity(ring, dt_s=0.1, window_s=0.2, delta_s=0.1).common_roots == [0]
