@@ -71,6 +71,10 @@ _MIN_CONN_WINDOW_S = 1.0
 _MAX_SERIES = 32  # more links (or agents) than this: plot their mean and minimum, not one line each
 _MAX_UP_ARROWS = 600  # more links than this per tick: draw only the lossy and failed ones
 _LOG10_FLOOR = -16.0
+# The coordination errors compare every pair of agents: N² relative poses a tick. Above this many pairs a tick,
+# the error plot takes every s-th tick only (s = ⌈N² / budget⌉: a thousand agents at 20 Hz, about one a second),
+# so the recorder keeps up; the truth is still logged every tick and `swarm check` recomputes from it.
+_ERROR_PAIRS_PER_TICK = 40_000
 _GHOST_JOIN_S = 15.0
 
 _UP, _LOSSY, _FAILED = (70, 200, 110, 200), (255, 170, 0, 230), (235, 50, 50, 255)
@@ -117,6 +121,10 @@ class TickBatch:
 
     def __len__(self) -> int:
         return len(self.ticks)
+
+    def rows(self, keep: np.ndarray) -> TickBatch:
+        return TickBatch(self.ticks[keep], self.g[keep], self.xi[keep], self.aux[keep], self.alive[keep],
+                         self.adjacency[keep], None if self.latency_ms is None else self.latency_ms[keep])
 
     @classmethod
     def of(cls, traj: Trajectory, sl: slice = slice(None)) -> TickBatch:
@@ -266,6 +274,10 @@ class RunLogger:
         self.nominal = _nominal_schedule(self.schedule)
         union = np.asarray(self.schedule.union(), dtype=np.intp).reshape(-1, 2)
         self.links = [tuple(int(x) for x in e) for e in np.unique(union, axis=0)] if len(union) else []
+        self._link_j = np.array([e[0] for e in self.links], dtype=np.intp)
+        self._link_k = np.array([e[1] for e in self.links], dtype=np.intp)
+        self._link_keys = self._link_j * self.n + self._link_k  # sorted, as the links are
+        self._masks: dict[bytes, np.ndarray] = {}
         self.live_faults = LinkFaults()
         self.pending_faults: list[tuple[int, object]] = []  # (step, Fault) of live faults not applied yet
         self._scripted = _scripted_texts(sc) if not ghost else []
@@ -572,6 +584,42 @@ class RunLogger:
             lossy[:] = False
         return nominal, up, lossy, failed
 
+    def edge_states(self, b: TickBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`link_states` on the schedule's links only, (B, E) over `self.links`: a large swarm has few links
+        next to N·N (a ring of a thousand: 2,000 against a million)."""
+        B, E = len(b), len(self.links)
+        lj, lk = self._link_j, self._link_k
+        nominal = np.zeros((B, E), dtype=bool)
+        sched = np.zeros((B, E), dtype=bool)
+        for i, t in enumerate(b.ticks.tolist()):
+            nominal[i] = self._edge_mask(self.nominal.edges_at(t, dt_s=self.dt))
+            e = self.schedule.edges_at(t, dt_s=self.dt)
+            faults = self._faults_at(t)
+            if len(e) and (faults.failed or faults.partition is not None or faults.killed):
+                e = e[faults.mask(e)]
+            sched[i] = self._edge_mask(e)
+        alive = np.asarray(b.alive, dtype=bool)
+        up = np.asarray(b.adjacency, dtype=bool)[:, lk, lj]
+        sched &= alive[:, lj] & alive[:, lk]
+        failed = nominal & ~sched & ~up
+        lossy = sched & ~up
+        if self.sc.graph.kind == "range":
+            lossy[:] = False
+        return nominal, up, lossy, failed
+
+    def _edge_mask(self, edges: np.ndarray) -> np.ndarray:
+        key = np.asarray(edges, dtype=np.intp).tobytes()
+        m = self._masks.get(key)
+        if m is None:
+            e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+            m = np.zeros(len(self.links), dtype=bool)
+            if len(e) and len(self.links):
+                want = e[:, 0] * self.n + e[:, 1]
+                at = np.minimum(np.searchsorted(self._link_keys, want), len(self.links) - 1)
+                m[at[self._link_keys[at] == want]] = True
+            self._masks[key] = m
+        return m
+
     def _matrix(self, edges: np.ndarray) -> np.ndarray:
         # schedules hand out a handful of distinct edge sets: convert each once
         key = np.asarray(edges, dtype=np.intp).tobytes()
@@ -582,11 +630,12 @@ class RunLogger:
 
     def _log_links(self, b: TickBatch) -> None:
         B, n = len(b), self.n
-        nominal, up, lossy, failed = self.link_states(b)
+        nominal, up, lossy, failed = self.edge_states(b)
         self._log_delivery(b, nominal, up)
         draw_up = up if len(self.links) <= _MAX_UP_ARROWS else np.zeros_like(up)
         state = np.where(failed, 3, np.where(lossy, 2, np.where(draw_up, 1, 0))).astype(np.uint8)
-        bi, ki, ji = np.nonzero(state)
+        bi, ei = np.nonzero(state)
+        ji, ki = self._link_j[ei], self._link_k[ei]
         if len(bi):
             P = self.positions(b.g)
             src, dst = P[bi, ji], P[bi, ki]
@@ -599,15 +648,16 @@ class RunLogger:
             palette = np.array([(0, 0, 0, 0), _UP, _LOSSY, _FAILED], dtype=np.uint8)
             lengths = np.bincount(bi, minlength=B).tolist()
             self._send("/world/links", b.ticks, [*rr.Arrows3D.columns(
-                vectors=vec, origins=org, colors=palette[state[bi, ki, ji]]).partition(lengths)])
+                vectors=vec, origins=org, colors=palette[state[bi, ei]]).partition(lengths)])
         # the graph view: delivered edges j → k, written only when the set changes
         changed = _changed_rows(up, self._prev_up)
         self._prev_up = up[-1].copy()
         rows, pairs, lengths = changed.tolist(), [], []
         for i in rows:
-            k, j = np.nonzero(up[i])
-            pairs += [(str(a), str(c)) for a, c in zip(j.tolist(), k.tolist(), strict=True)]
-            lengths.append(len(k))
+            e = np.flatnonzero(up[i])
+            pairs += [(str(a), str(c)) for a, c in zip(self._link_j[e].tolist(), self._link_k[e].tolist(),
+                                                        strict=True)]
+            lengths.append(len(e))
         if rows:
             if pairs:
                 self._send("/graph", b.ticks[rows], [*rr.GraphEdges.columns(edges=pairs).partition(lengths)])
@@ -649,9 +699,7 @@ class RunLogger:
     def _log_delivery(self, b: TickBatch, nominal: np.ndarray, up: np.ndarray) -> None:
         if not self.links:
             return
-        j = np.array([e[0] for e in self.links])
-        k = np.array([e[1] for e in self.links])
-        cur = np.stack([nominal[:, k, j], up[:, k, j] & nominal[:, k, j]], axis=1)  # (B, 2, E)
+        cur = np.stack([nominal, up & nominal], axis=1)  # (B, 2, E)
         hist = np.concatenate([self._ratio_hist, cur], axis=0)
         cs = np.concatenate([np.zeros((1, 2, len(self.links))), np.cumsum(hist, axis=0)], axis=0)
         h0 = len(self._ratio_hist)
@@ -695,6 +743,11 @@ class RunLogger:
 
     def _log_errors(self, b: TickBatch) -> None:
         """One entity, one series per error (and the eps line): a single call per batch."""
+        stride = max(1, math.ceil(self.n * self.n / _ERROR_PAIRS_PER_TICK))
+        if stride > 1:
+            b = b.rows(b.ticks % stride == 0)
+            if not len(b):
+                return
         errs = self.errors(b)
         cols = [errs.get(name, np.full(len(b), np.nan)) for name in self.error_names]
         v = np.stack([*cols, np.full(len(b), self.sc.convergence.eps)], axis=1)
@@ -905,6 +958,10 @@ class Recorder:
         self.rec = _stream(self.path, recording_id=run_id, bp=blueprint(sc, ghost=ghost), view=view, echo=self.echo)
         self.log = RunLogger(self.rec, sc)
         self.log.log_static(source="run", run_id=run_id)
+        stride = max(1, math.ceil(self.n * self.n / _ERROR_PAIRS_PER_TICK))
+        if stride > 1:
+            self.log.text(0.0, "INFO", f"coordination errors plotted every {stride} ticks: N = {self.n} agents make "
+                                       f"{self.n * self.n:,} pairs a tick (the truth is logged every tick)")
         self.lock = threading.Lock()
         # What is held per tick only until the tick is written: a long run's memory stays flat.
         self.ticks: dict[int, object] = {}

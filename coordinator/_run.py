@@ -197,6 +197,15 @@ class _Collector:
             return self.latest_tick * self.sc.dt_s if self.latest_tick >= 0 else None
 
     def current_error(self) -> tuple[str, float] | None:
+        """For the status line; a large swarm's errors (N² pairs) are recomputed less often, not every 0.1 s."""
+        n = self.sc.n_agents
+        every_s = 0.1 * max(1, math.ceil(n * n / 40_000))
+        now = time.monotonic()
+        if now - getattr(self, "_err_at", -math.inf) >= every_s:
+            self._err, self._err_at = self._current_error(), now
+        return self._err
+
+    def _current_error(self) -> tuple[str, float] | None:
         with self.lock:
             if self.latest_tick < 0:
                 return None

@@ -183,3 +183,13 @@ def test_cli_json_and_errors(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["topology", "check", "lic-so3-switch", "--delta", "-1"])
     assert exc.value.code == 2
+
+
+def test_snapshot_roots_by_graph_search_equal_the_dense_ones(monkeypatch):
+    from topology import _check
+
+    rng = np.random.default_rng(20261213)
+    a = (rng.random((40, 9, 9)) < 0.25).astype(np.uint8)
+    dense = _check._snapshot_roots(a)
+    monkeypatch.setattr(_check, "_DENSE_ROOTS_MAX_N", 1)
+    np.testing.assert_array_equal(_check._snapshot_roots(a), dense)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm._metrics import _DENSE_ROOTS_MAX_N, _roots_from_edges
 from swarm.metrics import tightest_window, uniform_connectivity
 
 __all__ = [
@@ -77,6 +78,17 @@ def schedule_adjacency(sc, *, horizon_s: float | None = None) -> np.ndarray:
 def _snapshot_roots(a: np.ndarray, *, chunk: int = 512) -> np.ndarray:
     """(T, N) bool: r is a root of snapshot t (every agent reachable from r along the links of step t)."""
     T, n = a.shape[0], a.shape[1]
+    if n > _DENSE_ROOTS_MAX_N:
+        # a large swarm: graph search over each snapshot's few links, not N×N matrix powers (swarm/_metrics.py)
+        out = np.empty((T, n), dtype=bool)
+        seen: dict[tuple[bytes, bytes], np.ndarray] = {}
+        for t in range(T):
+            k, j = np.nonzero(a[t])
+            key = (k.tobytes(), j.tobytes())
+            if key not in seen:
+                seen[key] = _roots_from_edges(n, k, j)
+            out[t] = seen[key]
+        return out
     # Schedules repeat a handful of distinct link sets: close each distinct one once.
     uniq, inverse = np.unique(a.reshape(T, n * n), axis=0, return_inverse=True)
     uniq = uniq.reshape(-1, n, n)
