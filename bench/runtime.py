@@ -309,7 +309,8 @@ class _Result:
     def keeps_up(self) -> str:
         n, steps = self.sc.n_agents, self.sc.n_steps
         rate = f"{self.tick_rate_hz:.1f}" if self.tick_rate_hz else "?"
-        return (f"ticks {self.ticks}/{steps} at {rate} Hz (50 expected); deadline misses world {self.world_misses}, "
+        return (f"ticks {self.ticks}/{steps} at {rate} Hz ({1 / self.sc.dt_s:g} expected); deadline misses world "
+                f"{self.world_misses}, "
                 f"agents {self.agent_misses} (of {n}×{steps}); commands {self.commands_sent}/{n * steps}; "
                 f"stale-command agent-ticks {self.stale_ticks}")
 
@@ -337,12 +338,14 @@ def _measure(launch: _Launch, run_s: float) -> tuple[dict[str, list[float]], flo
     return cpu, host, window
 
 
-def _run_lieswarm(sc: Scenario, tmp: Path, tag: str) -> _Result:
+def _run_lieswarm(sc: Scenario, tmp: Path, tag: str, *, extra: tuple[str, ...] = (),
+                  n_processes: int | None = None) -> _Result:
     run_id, d, path = _new_run(tmp, tag, sc)
     out = d / "run"
     cmd = [sys.executable, "-m", "coordinator.cli", "run", str(path), "--out", str(out), "--clock", "realtime",
-           "--run-id", run_id]
-    launch = _launch(cmd, run_id=run_id, tmp=tmp, start_marker="coordinator: start:", n_processes=sc.n_agents + 2,
+           "--run-id", run_id, *extra]
+    n_processes = sc.n_agents + 2 if n_processes is None else n_processes
+    launch = _launch(cmd, run_id=run_id, tmp=tmp, start_marker="coordinator: start:", n_processes=n_processes,
                      startup_timeout_s=sc.runtime.startup_timeout_s, duration_s=sc.duration_s)
     if launch.leftovers:
         raise RuntimeError(f"{run_id}: processes left behind after the run: {launch.leftovers}")
