@@ -1,7 +1,8 @@
 """Bare zenoh publish/subscribe with the message pattern of a realtime lieswarm run, and nothing else.
 
 `python bench/_zenoh_baseline.py recorder SCENARIO.toml --run-id ID --out DIR` plays the coordinator's part
-(the seed endpoint; subscribes to every state and to the world tick, and decodes them), spawns one `world`
+(the seed endpoint; subscribes to every state, every command and the world tick, and decodes them: lieswarm's
+coordinator hears each agent's command too, for the delivered graph), spawns one `world`
 and N `agent` processes of this same script in its own process group, starts them together once every
 one is ready and stops them when the world has run the scenario's ticks. Per tick, as in lieswarm:
 
@@ -236,18 +237,20 @@ class _Agent(_Proc):
 
 
 class _Recorder(_Proc):
-    """The seed peer; decodes every state and tick like lieswarm's coordinator, and runs the others."""
+    """The seed peer; decodes every state, command and tick like lieswarm's coordinator, and runs the others."""
 
     def __init__(self, *args, **kw) -> None:
         super().__init__(*args, **kw)
         self.done = threading.Event()
         self._subs.append(self.session.declare_subscriber(self.keys.world_tick, self._on_msg))
         self._subs.append(self.session.declare_subscriber(self.keys.state("*"), self._on_msg))
+        self._subs.append(self.session.declare_subscriber(self.keys.cmd("*"), self._on_msg))
 
     def _on_msg(self, sample: zenoh.Sample) -> None:
         msg = self.decoder.decode(sample.payload.to_bytes())
         with self.cond:
-            self.count("ticks recorded" if isinstance(msg, WorldTick) else "states recorded")
+            self.count("ticks recorded" if isinstance(msg, WorldTick) else "commands recorded" if isinstance(msg, Cmd)
+                       else "states recorded")
 
     def on_control(self, command: str) -> None:
         if command == "done":

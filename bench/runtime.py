@@ -19,9 +19,9 @@ Method
   (start-up and shutdown included) comes from ``getrusage(RUSAGE_CHILDREN)`` around the launch (the coordinator
   reaps its children, this process reaps the coordinator).
 * Baseline: `bench/_zenoh_baseline.py`, the same processes (a recorder as seed and as the coordinator's
-  subscriber, a world, N agents), the same graph, keys, QoS, message types and sizes (without lieswarm's
-  16-byte authentication tag), rate and zenoh topology, no law, no integration, no validation beyond
-  msgspec's typed decode, no authentication. Measured the same way.
+  subscriber to every state, command and tick, a world, N agents), the same graph, keys, QoS, message types and
+  sizes (without lieswarm's 16-byte authentication tag), rate and zenoh topology, no law, no integration, no
+  validation beyond msgspec's typed decode, no authentication. Measured the same way.
 * Keeping up: world ticks per wall second between ``start`` and the world's ``done`` (50 expected), deadline
   misses of the world and of the agents, commands sent against N × ticks, and the agent-ticks on which the
   world had no fresh command (it then applies the rest point).

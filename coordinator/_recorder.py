@@ -942,7 +942,7 @@ class Recorder:
     `close()` once the summary is known."""
 
     def __init__(self, node, sc: Scenario, path: str | Path, *, run_id: str, view: bool = False, ghost: bool = True,
-                 echo: Callable[[str], None] | None = None) -> None:
+                 echo: Callable[[str], None] | None = None, feed=None) -> None:
         self.node, self.sc, self.path, self.run_id = node, sc, Path(path), run_id
         self.echo = echo or (lambda _text: None)
         G = sc.lie_group()
@@ -992,10 +992,15 @@ class Recorder:
         self._stopped = False
         s = node.session
         keys = node.keys
+        # fed (the coordinator's collector, `feed.listen`): the ticks and states it decoded are handed over, each
+        # heard and authenticated once in this process instead of once per subscriber
+        self._feed = feed
+        if feed is not None:
+            feed.listen(self._on_tick, self._on_state, self._on_states)
+        own = [] if feed is not None else [(keys.world_tick, self._on_tick), (keys.state("*"), self._on_state),
+                                           (keys.hosted_state("*"), self._on_states)]
         self.subs = [
-            s.declare_subscriber(keys.world_tick, self._on_tick),
-            s.declare_subscriber(keys.state("*"), self._on_state),
-            s.declare_subscriber(keys.hosted_state("*"), self._on_states),
+            *(s.declare_subscriber(key, callback) for key, callback in own),
             s.declare_subscriber(keys.events, self._on_event),
             s.declare_subscriber(keys.control("fault"), self._on_fault),
         ]
@@ -1010,9 +1015,10 @@ class Recorder:
             self.ghost_thread.start()
 
     # -- zenoh callbacks: store and return ------------------------------------------------------------
-    def _on_tick(self, sample) -> None:
+    def _on_tick(self, sample, msg=None) -> None:
         t0 = time.thread_time()
-        msg = self.channels["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            msg = self.channels["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is not None and msg.tick < self.sc.n_steps:  # as the collector: nothing beyond the run
             with self.lock:
                 self.n_ticks += not self._seen[msg.tick]
@@ -1023,10 +1029,11 @@ class Recorder:
                 self._latest_tick = max(self._latest_tick, msg.tick)
         self.callback_s += time.thread_time() - t0
 
-    def _on_state(self, sample) -> None:
+    def _on_state(self, sample, msg=None) -> None:
         t0 = time.thread_time()
         now_ns = time.time_ns()
-        msg = self.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            msg = self.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is not None and msg.tick < self.sc.n_steps:
             with self.lock:
                 if msg.tick <= self._last_written:
@@ -1036,11 +1043,12 @@ class Recorder:
                 self.latency[msg.tick][msg.agent] = (now_ns - msg.stamp_ns) / 1e6
         self.callback_s += time.thread_time() - t0
 
-    def _on_states(self, sample) -> None:
+    def _on_states(self, sample, msg=None) -> None:
         """A hosted block's states: each entry is recorded as that agent's own state message would be."""
         t0 = time.thread_time()
         now_ns = time.time_ns()
-        msg = self.channels["states"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is None:
+            msg = self.channels["states"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is not None and msg.tick < self.sc.n_steps:
             d2, m = self.d * self.d, self.m
             with self.lock:
@@ -1274,6 +1282,8 @@ class Recorder:
         if self._stopped:
             return
         self._stopped = True
+        if self._feed is not None:
+            self._feed.unlisten(self._on_tick, self._on_state, self._on_states)
         for s in self.subs:
             s.undeclare()
         self.watcher.close()
@@ -1340,10 +1350,10 @@ def _fault_text(f) -> str:
 
 
 def attach_recorder(node, sc: Scenario, path: str | Path, *, run_id: str, view: bool = False, ghost: bool = True,
-                    echo: Callable[[str], None] | None = None) -> Recorder | None:
+                    echo: Callable[[str], None] | None = None, feed=None) -> Recorder | None:
     """A Recorder on the coordinator's session, or None (with a warning) if it cannot be set up: the run goes on."""
     try:
-        return Recorder(node, sc, path, run_id=run_id, view=view, ghost=ghost, echo=echo)
+        return Recorder(node, sc, path, run_id=run_id, view=view, ghost=ghost, echo=echo, feed=feed)
     except Exception as exc:
         if echo:
             echo(f"recorder: not recording ({type(exc).__name__}: {exc})")

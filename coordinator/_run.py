@@ -81,6 +81,10 @@ class _Collector:
         self.stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.n_messages = 0
         self.t0 = time.monotonic()
+        self._n_steps = sc.n_steps
+        self._cmd_keys = [node.keys.cmd(k) for k in range(sc.n_agents)]
+        # what else in this process wants each decoded tick and state (the recorder): (on_tick, on_state, on_states)
+        self._listeners: tuple = ()
         s = node.session
         self.subs = [
             s.declare_subscriber(node.keys.world_tick, self._on_tick),
@@ -91,10 +95,19 @@ class _Collector:
             s.declare_subscriber(node.keys.events, self._on_event),
         ]
 
+    def listen(self, on_tick, on_state, on_states) -> None:
+        """Hand every tick and state this collector accepts to these callbacks too, as (sample, message)."""
+        self._listeners = (*self._listeners, (on_tick, on_state, on_states))
+
+    def unlisten(self, on_tick, on_state, on_states) -> None:
+        self._listeners = tuple(x for x in self._listeners if x != (on_tick, on_state, on_states))
+
     def _on_tick(self, sample: zenoh.Sample) -> None:
         msg = self.node.channels["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is None:
             return
+        for on_tick, _, _ in self._listeners:
+            on_tick(sample, msg)
         t, n = msg.tick, self.sc.n_agents
         if t >= self.sc.n_steps:
             return
@@ -114,7 +127,9 @@ class _Collector:
         msg = self.node.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
         if msg is None:
             return
-        if msg.tick >= self.sc.n_steps:
+        for _, on_state, _ in self._listeners:
+            on_state(sample, msg)
+        if msg.tick >= self._n_steps:
             return
         with self.lock:
             self._aux[msg.tick, msg.agent] = msg.aux
@@ -122,7 +137,11 @@ class _Collector:
 
     def _on_states(self, sample: zenoh.Sample) -> None:
         msg = self.node.channels["states"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
-        if msg is None or msg.tick >= self.sc.n_steps or not msg.agents:
+        if msg is None:
+            return
+        for _, _, on_states in self._listeners:
+            on_states(sample, msg)
+        if msg.tick >= self.sc.n_steps or not msg.agents:
             return
         with self.lock:
             self._aux[msg.tick, list(msg.agents)] = np.asarray(msg.aux).reshape(len(msg.agents), self.m)
@@ -142,10 +161,10 @@ class _Collector:
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         msg = self.node.channels["cmd"].decode(sample.payload.to_bytes(), key=key)
-        if msg is None or key != self.node.keys.cmd(msg.agent):
+        if msg is None or key != self._cmd_keys[msg.agent]:
             return
         with self.lock:
-            if msg.tick >= self.sc.n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
+            if msg.tick >= self._n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
                 return  # realtime: the world rejects it too, computed from a pose long gone
             self._adj[msg.tick, msg.agent] = 0
             self._adj[msg.tick, msg.agent, list(msg.used)] = 1
@@ -349,7 +368,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         from coordinator._recorder import attach_recorder
 
         recorder = attach_recorder(node, sc, out / "recording.rrd", run_id=run_id, view=view, ghost=ghost,
-                                   echo=status.echo)
+                                   echo=status.echo, feed=collector)
     # -- end recording
     exit_code = EXIT_OK
     failure = ""

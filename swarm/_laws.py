@@ -125,24 +125,23 @@ class Neighbourhood:
     """The messages that reached the agents being computed, one row per directed edge j ⇝ k.
 
     `dst[e]` indexes the receiving agent among the N being computed; `lam[e]` = λ_jk = g_k⁻¹ g_j;
-    `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (1 for a delivered message).
+    `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (None: 1 for every edge, each a delivered
+    message).
     """
 
     n_agents: int
     dst: np.ndarray
     lam: np.ndarray
     aux: np.ndarray
-    weight: np.ndarray = field(default=None)  # type: ignore[assignment]
+    weight: np.ndarray | None = None
     # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
     _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
     # segment_sum's flattened index per number of components: a law sums over the same edges more than once.
     _flat_index: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.weight is None:
-            object.__setattr__(self, "weight", np.ones(len(self.dst)))
-            object.__setattr__(self, "_unit_weight", True)
-        else:
+        # an agent builds one of these every tick: nothing is allocated for the common all-ones weights
+        if self.weight is not None:
             object.__setattr__(self, "_unit_weight", bool(np.all(self.weight == 1.0)))
 
     @classmethod
@@ -155,7 +154,7 @@ class Neighbourhood:
         return np.asarray(x).take(self.dst, axis=0)
 
     def degree(self) -> np.ndarray:
-        return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents)
+        return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents).astype(float, copy=False)
 
     def sum(self, per_edge: np.ndarray) -> np.ndarray:
         """Σ_j a_kj x_jk for every receiving agent k."""

@@ -146,13 +146,15 @@ def _apply(formula, out_shape: tuple[int, ...], x: np.ndarray, x_axes: int, y: n
     if 0 < size <= _PER_ELEMENT_MAX:
         if x_lead != lead:
             x = np.broadcast_to(x, (*lead, *x.shape[len(x_lead):]))
-        xs = x.reshape(size, -1).tolist()
+        # a (K, n) operand's tolist is already one component list per element
+        xs = (x if x.ndim == 2 and x_axes == 1 else x.reshape(size, -1)).tolist()
         if y is None:
             out = np.array([per_element(r) for r in xs])
         else:
             if y_lead != lead:
                 y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
-            out = np.array([per_element(r, q) for r, q in zip(xs, y.reshape(size, -1).tolist(), strict=True)])
+            ys = (y if y.ndim == 2 and y_axes == 1 else y.reshape(size, -1)).tolist()
+            out = np.array([per_element(r, q) for r, q in zip(xs, ys, strict=True)])
         return out if len(out_shape) == 1 and len(lead) == 1 else out.reshape(*lead, *out_shape)
     comps = whole(entries(x, x_axes)) if y is None else whole(entries(x, x_axes), entries(y, y_axes))
     if pose:
