@@ -31,7 +31,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from swarm._lie import SE2, SE3, LieGroup
+from swarm._lie import SE2, SE3, LieGroup, cross, rotate, rotate_t
 
 __all__ = [
     "LAWS",
@@ -203,11 +203,11 @@ def _segment_sum(values: np.ndarray, flat_index: np.ndarray, n: int) -> np.ndarr
 
 
 def _vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", R, x)
+    return rotate(R, x)
 
 
 def _vec_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ji,...j->...i", R, x)
+    return rotate_t(R, x)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -508,7 +508,7 @@ class SE3SteeringHelical(LICUnderactuated):
 
     def eta_left(self, aux):
         al, be, ga = aux[..., 0:3], aux[..., 3:6], aux[..., 6:9]
-        return np.concatenate([ga + np.cross(be, al), al], axis=-1)
+        return np.concatenate([ga + cross(be, al), al], axis=-1)
 
     def consensus(self, aux, nb):
         R, p = nb.lam[:, :3, :3], nb.lam[:, :3, 3]

@@ -165,6 +165,39 @@ def _apply(formula, out_shape: tuple[int, ...], x: np.ndarray, x_axes: int, y: n
     return _assemble(comps, lead).reshape(*lead, *out_shape)
 
 
+def _rot3_mv(e, x) -> tuple:
+    return _rot_mv(e, x, 3)
+
+
+def _rot3_mtv(e, x) -> tuple:
+    return _rot_mtv(e, x, 3)
+
+
+def _rot2_mv2(e, x) -> tuple:
+    return _rot2_mv(e, x, 2)
+
+
+def _rot2_mtv2(e, x) -> tuple:
+    return _rot2_mtv(e, x, 2)
+
+
+def rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R x over a batch of 2×2 or 3×3 matrices R and vectors x."""
+    k = np.shape(R)[-1]
+    return _apply(_rot3_mv if k == 3 else _rot2_mv2, (k,), R, 2, x, 1)
+
+
+def rotate_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Rᵀ x over a batch of 2×2 or 3×3 matrices R and vectors x."""
+    k = np.shape(R)[-1]
+    return _apply(_rot3_mtv if k == 3 else _rot2_mtv2, (k,), R, 2, x, 1)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over a batch of 3-vectors (np.cross costs ~40 µs of set-up per call)."""
+    return _apply(_cross, (3,), a, 1, b, 1)
+
+
 def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
     """λ = g_k⁻¹ g_j = [[R_kᵀ R_j, R_kᵀ (r_j − r_k)], [0, 1]] from entries of (s+1, s+1) homogeneous poses."""
     d = s + 1
@@ -183,7 +216,7 @@ def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
     small = theta < _SMALL
-    any_small = bool(np.any(small))
+    any_small = bool(small.any())  # the method: np.any is a Python wrapper around it
     t = np.where(small, 1.0, theta) if any_small else theta
     sin_t = np.sin(t)
     # 1 − cos t = 2 sin²(t/2): the direct difference loses digits just above _SMALL (a jump at the switch).
@@ -425,14 +458,6 @@ def _haar_rotations(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndar
     )
 
 
-def _so3_Ad(e, x) -> tuple:
-    return _rot_mv(e, x, 3)
-
-
-def _so3_Ad_inv(e, x) -> tuple:
-    return _rot_mtv(e, x, 3)
-
-
 class SO3(LieGroup):
     """Attitudes. Algebra: ω ∈ R³ with hat(ω) = [ω]×; Ad_Q = Q; <x, y> = −x × y."""
 
@@ -472,20 +497,20 @@ class SO3(LieGroup):
 
     @classmethod
     def bracket(cls, x, y):
-        return _apply(_cross, (3,), x, 1, y, 1)
+        return cross(x, y)
 
     @classmethod
     def coad(cls, x, y):
         # −x × y is y × x exactly: a product and its negated difference round the same
-        return _apply(_cross, (3,), y, 1, x, 1)
+        return cross(y, x)
 
     @classmethod
     def Ad_apply(cls, g, x):
-        return _apply(_so3_Ad, (3,), g, 2, x, 1)
+        return _apply(_rot3_mv, (3,), g, 2, x, 1)
 
     @classmethod
     def Ad_inv_apply(cls, g, x):
-        return _apply(_so3_Ad_inv, (3,), g, 2, x, 1)
+        return _apply(_rot3_mtv, (3,), g, 2, x, 1)
 
     @classmethod
     def rotation(cls, g):
