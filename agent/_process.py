@@ -75,6 +75,8 @@ class AgentProcess(Node):
         self._state_keys = {j: self.keys.state(j) for j in self.in_neighbours}
         self._up_edges: np.ndarray | None = None  # the schedule's edge array `_up_sources` was read from
         self._up_sources: tuple[int, ...] = ()
+        # who waits for a state: lockstep's tick loop; in realtime only a rejoining agent (the loop waits for poses)
+        self._wake_on_state = clock == "lockstep"
         self._subs.append(self.session.declare_subscriber(self.keys.control("fault"), self._on_fault))
         self._tick = 0  # the tick being computed: live faults apply from here
         self._seq_out = 0
@@ -133,7 +135,8 @@ class AgentProcess(Node):
                     self.in_links[j].counts[f"dropped: {decision.reason}"] += 1
                 else:
                     heapq.heappush(self._delayed, (time.monotonic() + decision.delay_s, msg.seq, msg))
-            self._cond.notify_all()
+            if self._wake_on_state:
+                self._cond.notify_all()
 
     def _on_fault(self, sample: zenoh.Sample) -> None:
         msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -384,8 +387,10 @@ class AgentProcess(Node):
         with self._cond:
             # the world takes it back on seeing its token: wait for its pose, then for a neighbour's state
             self._cond.wait_for(lambda: bool(self._poses) or self.stopped.is_set(), timeout=rt.stall_timeout_s)
+            self._wake_on_state = True
             self._cond.wait_for(lambda: bool(self._latest or self._delayed) or self.stopped.is_set(),
                                 timeout=2 * rt.neighbour_timeout_s)
+            self._wake_on_state = self.clock == "lockstep"
             self._release_delayed()
             if not self._poses:
                 return

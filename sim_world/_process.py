@@ -116,6 +116,7 @@ class WorldProcess(Node):
                     self._reject_cmd(key, "not for the current tick")
                     return
                 self._cmds[msg.agent] = msg
+                self._cond.notify_all()  # only lockstep's tick waits for commands
             else:
                 if msg.tick < self.tick - self._stale_ticks:
                     # computed from a pose long gone (an agent resuming from a stall works through its backlog)
@@ -126,7 +127,6 @@ class WorldProcess(Node):
                     self.counters["commands out of order"] += 1
                     return
                 self._latest[msg.agent] = (msg, time.monotonic())
-            self._cond.notify_all()
 
     def _reject_cmd(self, key: str, reason: str) -> None:
         self.channels["cmds" if "/hosted/" in key else "cmd"].rejected[(key, reason)] += 1

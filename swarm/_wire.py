@@ -17,6 +17,7 @@ import secrets
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from math import isfinite
 from typing import Generic, TypeVar
 
 import msgspec
@@ -282,7 +283,7 @@ class Channel(Generic[M]):
         self._decoder = msgspec.msgpack.Decoder(AnyMsg)
         self._encoder = msgspec.msgpack.Encoder()
         fields = set(getattr(self.type, "__struct_fields__", ()))
-        self._has = {name: name in fields for name in ("t_s", "agent", "used", "tick", "seq")}
+        self._has = tuple(name in fields for name in ("t_s", "agent", "used", "tick", "seq"))
         self._lengths = tuple(self.lengths.items())
         self._inner: dict = {}  # key → SHA-256 state after (K ⊕ ipad) ‖ key ‖ 0: the HMAC's inner hash, per key
         self._key_agent: dict[str, int | None] = {}
@@ -346,28 +347,28 @@ class Channel(Generic[M]):
             val = getattr(msg, name)
             if len(val) != length:
                 return self._reject(key, f"{name} length")
-            if not _finite(val):
+            if not isfinite(sum(val)) and not _finite(val):  # the sum first: one C-level pass
                 return self._reject(key, f"{name} non-finite")
-        has = self._has
-        if has["t_s"] and not math.isfinite(msg.t_s):
+        has_t_s, has_agent, has_used, has_tick, has_seq = self._has
+        if has_t_s and not isfinite(msg.t_s):
             return self._reject(key, "t_s non-finite")
         n = self.n_agents
-        agent = msg.agent if has["agent"] else None
+        agent = msg.agent if has_agent else None
         if n is not None:
             if agent is not None and not 0 <= agent < n:
                 return self._reject(key, "agent id")
-            if has["used"] and any(not 0 <= j < n for j in msg.used):
+            if has_used and any(not 0 <= j < n for j in msg.used):
                 return self._reject(key, "neighbour id")
-        tick = msg.tick if has["tick"] else 0
-        seq = msg.seq if has["seq"] else 0
+        tick = msg.tick if has_tick else 0
+        seq = msg.seq if has_seq else 0
         if tick < 0 or seq < 0:
             return self._reject(key, "negative counter")
-        if self.max_tick is not None and (tick > self.max_tick or seq > self.max_tick):
+        max_tick = self.max_tick
+        if max_tick is not None and (tick > max_tick or seq > max_tick):
             # one state and one command per tick: a counter beyond the run's length is corrupt or forged
             return self._reject(key, "counter beyond the run")
-        if self.key_agent is not None and key and agent is not None:
-            if self._agent_of_key(key) != agent:
-                return self._reject(key, "agent id does not match key")
+        if key and agent is not None and self.key_agent is not None and self._agent_of_key(key) != agent:
+            return self._reject(key, "agent id does not match key")
         if self.check is not None:
             reason = self.check(msg)
             if reason:
