@@ -72,6 +72,9 @@ class HostedAgents(Node):
         self._edge_keys = into[:, 0] * n + into[:, 1]  # sorted: a link's counters are at its key's rank
         self.link_edges = into
         self._edge_index = {(int(j), int(k)): e for e, (j, k) in enumerate(into.tolist())}
+        self._outs: dict[int, list[int]] = {}
+        for j, k in into.tolist():
+            self._outs.setdefault(j, []).append(k)
         law = sc.build_law()
         _, aux0 = initial_state(sc, law)
         G = sc.lie_group()
@@ -96,6 +99,7 @@ class HostedAgents(Node):
         self._poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tick → (agents, g)
         self._dead: set[int] = set()  # agents elsewhere whose token is gone
         self._gone: set[int] = set()  # hosted agents that left (scripted or live kill)
+        self._gone_pending: set[int] = set()  # live kills received, applied at the next tick
         self.faults = LinkFaults()
         self._pending_faults: list[tuple[int, object]] = []
         self._delayed: list[tuple[float, int, int, int, tuple]] = []  # realtime channel path heap
@@ -103,6 +107,7 @@ class HostedAgents(Node):
         self.agent_counters = {int(k): Counter() for k in self.ids}
         self.latencies_ms: list[float] = []
         self._seq_out = np.zeros(n, dtype=np.int64)
+        self._agent_tokens = {}
         self._tick = 0
         super().__init__(sc, role="host", index=self.block, run_id=run_id, zenoh_options=zenoh_options)
         self.name = f"host/{self.block}"
@@ -197,12 +202,8 @@ class HostedAgents(Node):
             self._cond.notify_all()
 
     def _out_here(self, j: int) -> list[int]:
-        outs = getattr(self, "_outs", None)
-        if outs is None:
-            outs = self._outs = {}
-            for jj, kk in self.link_edges.tolist():
-                outs.setdefault(jj, []).append(kk)
-        return outs.get(j, [])
+        """The hosted agents j sends to."""
+        return self._outs.get(j, [])
 
     def _on_fault(self, sample: zenoh.Sample) -> None:
         msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -228,7 +229,7 @@ class HostedAgents(Node):
     def announce(self, *, peers: list[str], timeout_s: float) -> None:
         # the block's token first: the world learns to batch this block's poses before it sees any of its agents
         self._tokens.append(declare_token(self.session, self.keys.alive("host", self.block)))
-        self._agent_tokens = {int(k): [declare_token(self.session, self.keys.alive("agent", int(k)))]
+        self._agent_tokens: dict[int, list] = {int(k): [declare_token(self.session, self.keys.alive("agent", int(k)))]
                               for k in self.ids}
         self._watcher.wait_alive(peers, timeout=timeout_s)
         for k in self.ids:
@@ -276,18 +277,19 @@ class HostedAgents(Node):
             return [(f"agent/{k}", f"healed {j}→{k}") for j, k in healed]
         if msg.action == "partition" and any(hosted(a) for grp in msg.groups for a in grp):
             self.faults.split(msg.groups, until_step=until)
-            return [(self.name, "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups))]
+            text = "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
+            # each hosted agent named in a group says so, as a separate agent would
+            return [(f"agent/{a}", text) for a in sorted({a for grp in msg.groups for a in grp if hosted(a)})]
         if msg.action == "rejoin" and self.faults.partition is not None:
+            named = sorted({a for grp in self.faults.partition for a in grp if hosted(a)})
             self.faults.rejoin()
-            return [(self.name, "rejoined")]
+            return [(f"agent/{a}", "rejoined") for a in named]
         if msg.action == "link" and hosted(msg.edge[1]) and (msg.edge[0], msg.edge[1]) in self._edge_index:
             from dataclasses import replace
 
             j, k = msg.edge
             if self.perfect:
-                # the perfect path has no receiving ends to impair: the host would have to switch paths mid-run
-                return [(f"agent/{k}", f"link {j}→{k}: impairments not applied (a hosted block with a perfect "
-                                       "channel has no per-link model; give the scenario a channel)")]
+                self._use_link_models()
             link = self.in_links[k][j]
             p = link.model.params
             link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
@@ -296,8 +298,21 @@ class HostedAgents(Node):
             q = link.model.params
             return [(f"agent/{k}", f"link {j}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms")]
         if msg.action == "kill" and hosted(msg.agent):
-            self._gone_pending = getattr(self, "_gone_pending", set()) | {int(msg.agent)}
+            self._gone_pending.add(int(msg.agent))
         return []
+
+    def _use_link_models(self) -> None:
+        """From the perfect path to every link's own receiving end (a live `swarm link` impairs one): called with
+        the lock held. A perfect model's decisions depend on the message alone, so links built now decide as
+        they would have all along; in realtime each link starts from the newest state the host holds."""
+        sc = self.scenario
+        self.in_links = {int(k): build_in_links(sc, int(k), sources=self.in_neighbours[int(k)]) for k in self.ids}
+        for j, k in self.link_edges.tolist():
+            if self._tick_j[j] >= 0:
+                payload = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
+                self._latest_link[(j, k)] = (payload, int(self._tick_j[j]), int(self._seq_j[j]), int(self._rx_ns[j]))
+        self.perfect = False
+        self.counters["switched to per-link channel models"] += 1
 
     def _publish_states(self, tick: int, t_s: float, agents: np.ndarray, g: np.ndarray) -> None:
         seq = self._seq_out[agents].copy()
@@ -371,9 +386,9 @@ class HostedAgents(Node):
         # the world stops a scripted kill's agent at its tick (it is no longer in the batch): so does the host
         for k in sorted(self.schedule.killed_at(tick) & set(self.ids.tolist())):
             self._leave_agent(k, tick, "scripted kill")
-        for k in sorted(getattr(self, "_gone_pending", set())):
+        for k in sorted(self._gone_pending):
             self._leave_agent(k, tick, "killed (swarm kill)")
-        self._gone_pending = set()
+        self._gone_pending.clear()
         keep = np.array([k not in self._gone for k in agents.tolist()], dtype=bool)
         return keep
 
@@ -534,7 +549,7 @@ class HostedAgents(Node):
                 srcs.append(j)
                 lams.append(lam)
                 auxs.append(aux_j)
-            out[k] = (srcs, np.asarray(lams), np.asarray(auxs).reshape(len(srcs), -1))
+            out[k] = (srcs, np.asarray(lams), np.asarray(auxs)) if srcs else ([], None, None)
         return out
 
     def _stall(self, why: str) -> None:
@@ -573,7 +588,7 @@ class HostedAgents(Node):
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
-        for toks in getattr(self, "_agent_tokens", {}).values():
+        for toks in self._agent_tokens.values():
             for tok in toks:
                 tok.undeclare()
         super().close()

@@ -128,3 +128,34 @@ def test_batches_are_validated_entry_by_entry():
     poses = ch["poses"]._encoder.encode(PoseBatch(v=V, tick=1, t_s=0.0, agents=(4,), g=eye))
     assert ch["poses"].decode(poses, key=keys.poses("0-3")) is None
     assert ch["poses"].decode(poses, key=keys.poses("4-5")) is not None
+
+
+def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path):
+    from tests.test_faults import _swarm
+    from tests.test_runtime import _Lines, _spawn
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "hosted-faults", "--agents-per-process", "3",
+                       "--no-ghost")
+    lines = _Lines(proc)
+    try:
+        lines.wait_for("coordinator: start", timeout=120)
+        ack = _swarm(tmp_path, "link", "1-2", "--loss", "1.0", "--run", str(out))
+        assert ack.returncode == 0, ack.stdout + ack.stderr
+        lines.wait_for("agent/2: fault: link 1→2: loss 1", timeout=10)
+        ack = _swarm(tmp_path, "partition", "0,1,2", "/", "3,4,5", "--for", "300ms", "--run", str(out))
+        assert ack.returncode == 0, ack.stdout + ack.stderr
+        for k in range(6):
+            lines.wait_for(f"agent/{k}: fault: partition 0,1,2 / 3,4,5", timeout=10)
+        ack = _swarm(tmp_path, "kill", "4", "--run", str(out))
+        assert ack.returncode == 0, ack.stdout + ack.stderr
+        lines.wait_for("agent/4: lost", timeout=5)  # its token is gone: the world and the coordinator see it
+        assert proc.wait(timeout=120) in (0, 1), lines.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    assert summary["exit_codes"] == {"world": 0, "agents-0-2": 0, "agents-3-5": 0}
+    assert not tr.alive[-1, 4] and tr.alive[-1, [0, 1, 2, 3, 5]].all()
+    link = next(lk for lk in summary["links"] if lk["src"] == 1 and lk["dst"] == 2)
+    assert link["channel"].get("dropped: loss", 0) > 0
