@@ -72,6 +72,7 @@ _MAX_SERIES = 32  # more links (or agents) than this: plot their mean and minimu
 _MAX_UP_ARROWS = 600  # more links than this per tick: draw only the lossy and failed ones
 _LOG10_FLOOR = -16.0
 _GHOST_JOIN_S = 15.0
+_REWRITE_ROWS = 512
 
 _UP, _LOSSY, _FAILED = (70, 200, 110, 200), (255, 170, 0, 230), (235, 50, 50, 255)
 _TAB10 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
@@ -628,12 +629,15 @@ class RunLogger:
     def relog_graph(self, b: TickBatch, rows: list[int]) -> None:
         """Write the graph view's edges again at these rows of `b` (and the row after each, which the change-only
         writing would otherwise leave showing the replaced value)."""
-        n = self.n
-        up = np.asarray(b.adjacency, dtype=bool) & ~np.eye(n, dtype=bool)
-        at = sorted({r for i in rows for r in (i, i + 1) if r < len(b)})
+        every = sorted({r for i in rows for r in (i, i + 1) if r < len(b)})
+        for s in range(0, len(every), _REWRITE_ROWS):  # the edge lists are Python objects: a bounded piece at a time
+            self._relog_graph_rows(b, every[s:s + _REWRITE_ROWS])
+
+    def _relog_graph_rows(self, b: TickBatch, at: list[int]) -> None:
+        up = np.asarray(b.adjacency[at], dtype=bool) & ~np.eye(self.n, dtype=bool)
         pairs, lengths = [], []
-        for i in at:
-            k, j = np.nonzero(up[i])
+        for r in range(len(at)):
+            k, j = np.nonzero(up[r])
             pairs += [(str(a), str(c)) for a, c in zip(j.tolist(), k.tolist(), strict=True)]
             lengths.append(len(k))
         for i, length in zip(at, lengths, strict=True):
@@ -841,10 +845,10 @@ def has_display() -> bool:
 
 
 def _stream(path: Path, *, recording_id: str, bp: rrb.Blueprint, view: bool,
-            echo: Callable[[str], None] | None = None) -> rr.RecordingStream:
+            echo: Callable[[str], None] | None = None, footer: bool = True) -> rr.RecordingStream:
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     path.parent.mkdir(parents=True, exist_ok=True)
-    sinks: list = [rr.FileSink(str(path))]
+    sinks: list = [rr.FileSink(str(path), write_footer=footer)]
     if view:
         if not has_display():
             if echo:
@@ -877,11 +881,11 @@ def log_trajectory(traj: Trajectory, sc: Scenario, path: str | Path, *, source: 
     return path
 
 
-def _digest(*arrays: np.ndarray) -> bytes:
-    h = hashlib.blake2b(digest_size=12)
+def _digest(*arrays: np.ndarray) -> int:
+    h = hashlib.blake2b(digest_size=8)
     for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
-    return h.digest()
+    return int.from_bytes(h.digest(), "little") or 1  # 0 marks a tick not written
 
 
 class Recorder:
@@ -902,7 +906,11 @@ class Recorder:
         # in the writer instead, on the whole stack at once, with the same verdict per message.
         self.channels["state"].check = None
         self.G = G
-        self.rec = _stream(self.path, recording_id=run_id, bp=blueprint(sc, ghost=ghost), view=view, echo=self.echo)
+        # No footer: the file sink would keep a manifest entry per chunk in memory until the end of the run (measured:
+        # ~2 MB per 1,000 ticks of 20 agents, the larger part of the coordinator's growth). Without it the file is
+        # still a complete .rrd, read by `swarm check` and the viewer; `rerun rrd optimize` adds one afterwards.
+        self.rec = _stream(self.path, recording_id=run_id, bp=blueprint(sc, ghost=ghost), view=view, echo=self.echo,
+                           footer=False)
         self.log = RunLogger(self.rec, sc)
         self.log.log_static(source="run", run_id=run_id)
         self.lock = threading.Lock()
@@ -914,7 +922,7 @@ class Recorder:
         self.n_ticks = 0
         self.late_messages = 0  # arrived for a tick already written (the trajectory reconciles its truth)
         self.queue: list[tuple] = []  # (t_s | None, level, text) and ("fault", Fault)
-        self.written: dict[int, bytes] = {}  # tick → digest of the truth row written
+        self.written = np.zeros(sc.n_steps, dtype=np.uint64)  # tick → digest of the truth row written (0: none)
         # aux of the last written tick before the dead are masked; before tick 0, the scenario's initial aux
         # (what every agent starts with), as the collector carries it
         from swarm.scenario import initial_state
@@ -1141,11 +1149,12 @@ class Recorder:
         rows = []
         for i, t in enumerate(b.ticks.tolist()):
             digest = _digest(b.g[i], b.xi[i], b.aux[i], b.alive[i], b.adjacency[i])
-            if self.written.get(t) != digest:
+            if self.written[t] != digest:
                 rows.append(i)
                 self.written[t] = digest
-        if rows:
-            idx = np.asarray(rows)
+        # a few hundred rows per call: a whole run's rows at once would copy all of them, twice, at the end of the run
+        for s in range(0, len(rows), _REWRITE_ROWS):
+            idx = np.asarray(rows[s:s + _REWRITE_ROWS])
             self.log.log_batch(TickBatch(b.ticks[idx], b.g[idx], b.xi[idx], b.aux[idx], b.alive[idx],
                                          b.adjacency[idx]), revision=revision)
         return rows

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from coordinator._spill import SpillArrays, trim_heap
 from swarm._node import Node, publish_control
 from swarm.metrics import e_lic, e_ric
 from swarm.report import convergence_report
@@ -53,21 +54,27 @@ class RunResult:
 class _Collector:
     """The coordinator's view of the run, filled from zenoh callbacks."""
 
-    def __init__(self, node: Node, sc: Scenario, *, echo, realtime: bool = False) -> None:
+    def __init__(self, node: Node, sc: Scenario, *, echo, realtime: bool = False,
+                 spill_dir: Path | None = None) -> None:
         self.realtime = realtime
         self.node, self.sc, self.echo = node, sc, echo
         G = sc.lie_group()
         self.d, self.n_alg, self.m = G.matrix_dim, G.dim, node.law.aux_dim
         self.lock = threading.Lock()
-        # Preallocated for the whole run: a long run's memory must not grow with Python objects per message.
+        # Preallocated for the whole run: a long run's memory must not grow with Python objects per message. In
+        # files under spill_dir (coordinator/_spill.py): rows the run has moved past leave resident memory.
         T, n = sc.n_steps, sc.n_agents
-        self._have = np.zeros(T, dtype=bool)
-        self._g = np.zeros((T, n, self.d, self.d))
-        self._xi = np.zeros((T, n, self.n_alg))
-        self._alive = np.zeros((T, n), dtype=bool)
-        self._aux = np.full((T, n, self.m), np.nan)
+        self._spill = SpillArrays(spill_dir)
+        zeros = self._spill.zeros
+        self._have = zeros((T,), bool)
+        self._g = zeros((T, n, self.d, self.d), np.float64)
+        self._xi = zeros((T, n, self.n_alg), np.float64)
+        self._alive = zeros((T, n), bool)
+        self._aux = self._spill.full((T, n, self.m), np.nan, np.float64)
         # a[t, k, j] = 1: j's state went into the command k computed at its tick t
-        self._adj = np.zeros((T, n, n), dtype=np.uint8)
+        self._adj = zeros((T, n, n), np.uint8)
+        # rows this far behind the newest tick are released; a later write to one is still kept (see _spill.py)
+        self._resident_ticks = max(2 * math.ceil(sc.runtime.stale_after_s / sc.dt_s), math.ceil(5.0 / sc.dt_s))
         self.latest_tick = -1
         self.n_ticks = 0
         self.events: list[dict] = []
@@ -170,6 +177,10 @@ class _Collector:
         elif key == keys.alive("world") and not alive and not self.node.stopped.is_set():
             self.record("world", "lost", "liveliness token gone")
             self.world_lost.set()
+
+    def release_settled(self) -> None:
+        """Rows well behind the newest tick leave resident memory (they stay in the spill files)."""
+        self._spill.release(self.latest_tick - self._resident_ticks)
 
     def latest_t(self) -> float | None:
         with self.lock:
@@ -309,7 +320,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     secret_hex = os.environ[SECRET_ENV] if SECRET_ENV in os.environ else new_secret()  # "" turns auth off
     node = Node(sc, role="coordinator", index=0, run_id=run_id, zenoh_options=own,
                 secret=bytes.fromhex(secret_hex) if secret_hex else None)
-    collector = _Collector(node, sc, echo=status.echo, realtime=clock == "realtime")
+    collector = _Collector(node, sc, echo=status.echo, realtime=clock == "realtime", spill_dir=out)
     node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
     # -- recording (coordinator/_recorder.py): its own subscribers on this session, from before any child starts
     recorder = None
@@ -383,6 +394,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         publish_control(node, "start", json.dumps({"clock": clock}))
         collector.record("coordinator", "start", f"{sc.n_agents} agents, clock {clock}, zenoh {topology}", t_s=0.0)
         last_msgs, last_t = 0, time.monotonic()
+        last_trim = last_t
         rate = 0.0
         restarts = 0
         while not collector.done.is_set():
@@ -414,6 +426,10 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             if now - last_t > 0.5:
                 rate = (collector.n_messages - last_msgs) / (now - last_t)
                 last_msgs, last_t = collector.n_messages, now
+                collector.release_settled()
+                if now - last_trim > 10.0:
+                    trim_heap()
+                    last_trim = now
             done = collector.n_ticks
             err = collector.current_error()
             err_text = f"{err[0]} {err[1]:.2e}" if err else ""
