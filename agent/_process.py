@@ -17,6 +17,7 @@ import numpy as np
 import zenoh
 
 from swarm._node import Node, wall_ns
+from swarm._outbox import Outbox
 from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
@@ -61,13 +62,17 @@ class AgentProcess(Node):
         self._radius = sc.graph.radius_m if sc.graph.kind == "range" else None
         super().__init__(sc, role="agent", index=agent_id, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
-        # Lockstep must lose nothing (a lost state would stall a tick): block. Realtime prefers the freshest
-        # state to a complete history: drop under congestion, and count the gaps by sequence number.
-        self._state_pub = declare_publisher(self.session, self.keys.state(agent_id),
-                                            congestion="drop" if realtime else "block", express=realtime)
+        # Nothing is dropped by zenoh: every loss of a state is the channel model's decision. Lockstep puts from the
+        # loop (it waits for its neighbours anyway). Realtime puts from the outbox's thread (swarm/_outbox.py): a
+        # congested link cannot stall the control loop, and a message replaced before it could be put is counted
+        # as superseded — the freshest state wins, by decision. (DROP lost 20 of 1,055,530 states in the soak.)
+        self._state_pub = declare_publisher(self.session, self.keys.state(agent_id), congestion="block",
+                                            express=realtime)
         self._cmd_key = self.keys.cmd(agent_id)
         self._cmd_pub = declare_publisher(self.session, self.keys.cmd(agent_id), congestion="block",
                                           express=realtime)
+        self._outbox = (Outbox({"state": self._state_pub, "cmd": self._cmd_pub}, name=f"agent-{agent_id}-outbox")
+                        if realtime else None)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
         self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_neighbours]
         self._subs.append(self.session.declare_subscriber(self.keys.control("fault"), self._on_fault))
@@ -176,10 +181,18 @@ class AgentProcess(Node):
 
     # -- one tick ----------------------------------------------------------------------------------
     def _publish_state(self, pose: Pose) -> None:
-        msg = State(v=1, agent=self.k, tick=pose.tick, t_s=pose.t_s, stamp_ns=wall_ns(), seq=self._seq_out,
-                    g=pose.g, aux=flat(self.aux), xi=flat(self.xi_prev))
+        aux, xi, stamp_ns = flat(self.aux), flat(self.xi_prev), wall_ns()
+
+        def encode(seq: int) -> bytes:
+            msg = State(v=1, agent=self.k, tick=pose.tick, t_s=pose.t_s, stamp_ns=stamp_ns, seq=seq, g=pose.g,
+                        aux=aux, xi=xi)
+            return self.channels["state"].encode(msg, key=self.keys.state(self.k))
+
+        if self._outbox is not None:  # realtime: numbered when put (a receiver's gap is then zenoh's loss alone)
+            self._outbox.offer("state", encode)
+            return
+        self._state_pub.put(encode(self._seq_out))
         self._seq_out += 1
-        self._state_pub.put(self.channels["state"].encode(msg, key=self.keys.state(self.k)))
         self.counters["states sent"] += 1
 
     def _payload(self, msg: State):
@@ -301,8 +314,8 @@ class AgentProcess(Node):
                 else:
                     too_old += 1
             self.counters["neighbour states too old"] += too_old
-            self._cmd_pub.put(self.channels["cmd"].encode(self._step_realtime(pose, fresh), key=self._cmd_key))
-            self.counters["commands sent"] += 1
+            cmd = self._step_realtime(pose, fresh)
+            self._outbox.offer("cmd", lambda _seq, cmd=cmd: self.channels["cmd"].encode(cmd, key=self._cmd_key))
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
@@ -358,7 +371,7 @@ class AgentProcess(Node):
         G, d = self.group, self.group.matrix_dim
         g_k = np.asarray(pose.g).reshape(d, d)
         # receivers drop states whose seq is not newer than the last one they had from this agent
-        self._seq_out = pose.tick
+        self._outbox.seq["state"] = pose.tick  # before the first offer: the outbox's thread reads it at its first put
         if latest:
             j, (state, _) = latest[0]
             g_j, aux_j, _ = self._payload(state)
@@ -387,12 +400,25 @@ class AgentProcess(Node):
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
+        self._close_outbox()
         lat = np.asarray(self.latencies_ms)
         links = {str(j): {**v, "channel": dict(self.in_links[j].counts)} for j, v in self.link.items()}
         self.report_counters({"links": links,
                               "latency_ms": lat.tolist()[:_LATENCY_SAMPLES]})
 
+    def _close_outbox(self) -> None:
+        """Realtime: what the outbox put, superseded, or had not put yet when the run stopped, into the counters."""
+        if self._outbox is None:
+            return
+        self._outbox.close()
+        names = {"state": "states", "cmd": "commands"}
+        for key, n in self._outbox.counts.items():
+            slot, _, what = key.partition(" ")
+            self.counters[f"{names[slot]} {what}"] = n
+        self.counters["longest put (ms)"] = round(1e3 * self._outbox.put_s_max, 1)
+
     def close(self) -> None:
+        self._close_outbox()
         for s in self._subs:
             s.undeclare()
         super().close()

@@ -1,0 +1,95 @@
+"""Publishing off the control loop, without losing what zenoh was handed.
+
+A realtime publisher with `DROP` congestion control loses a message whenever the link's TX queue (two batches
+per priority; one message each when express) stays full for 1 ms, which a saturated host does now and then: the
+10-minute soak lost 20 of 1,055,530 states that way, losses no channel model decided. With `BLOCK` nothing is
+dropped, but `put` then waits for as long as the queue stays full — seconds if a subscriber's process is stopped
+and the TCP buffers towards it fill (zenoh closes that link after `wait_before_close`, 5 s) — and a control loop
+calling `put` would wait with it.
+
+The `Outbox` keeps both properties. The control loop `offer`s a message and goes on; one sender thread per
+process puts it with `BLOCK` (the put releases the GIL while it waits). If a slot's previous message is still
+waiting when the next one comes, the thread is stuck in a put on a congested link: the newer message replaces the
+older one, and the replaced one is counted as superseded — a decision made and counted here, the freshest state
+wins, as realtime wants. Sequence numbers are assigned when a message is put, so a receiver's sequence gap can
+only be a message zenoh lost (a link it closed), never one this side chose not to send.
+
+The bound: `offer` holds a lock for a few dictionary operations and never waits on the network, so a slow or
+stopped subscriber cannot stall the loop that offers; it can delay this process's messages to every subscriber
+of the same publisher by at most zenoh's `wait_before_close`, after which zenoh drops the stuck link.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["Outbox"]
+
+
+class Outbox:
+    """One sender thread for the publishers in `publishers` (slot name → zenoh publisher declared with BLOCK)."""
+
+    def __init__(self, publishers: dict[str, Any], *, name: str = "outbox") -> None:
+        self._pubs = dict(publishers)
+        self._cond = threading.Condition()
+        self._pending: dict[str, Callable[[int], bytes]] = {}  # slot → builder; insertion order is offer order
+        self.seq = dict.fromkeys(self._pubs, 0)  # the sequence number the slot's next put will carry
+        self.counts: Counter[str] = Counter()  # "<slot> sent", "<slot> superseded", "<slot> failed", ...
+        self.put_s_max = 0.0  # the longest single put: how long a congested link held the thread
+        self._put_since: float | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def offer(self, slot: str, build: Callable[[int], bytes]) -> None:
+        """Queue `build(seq) -> payload` for `slot`, replacing a message of that slot not put yet. Never blocks on
+        the network."""
+        with self._cond:
+            if self._closed:
+                return
+            if self._pending.pop(slot, None) is not None:
+                self.counts[f"{slot} superseded"] += 1
+            self._pending[slot] = build
+            self._cond.notify()
+
+    def put_in_progress_s(self) -> float:
+        """How long the current put has been waiting (0 when none is)."""
+        since = self._put_since
+        return 0.0 if since is None else time.monotonic() - since
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                slot = next(iter(self._pending))
+                build = self._pending.pop(slot)
+                seq = self.seq[slot]
+                self.seq[slot] = seq + 1
+                self._put_since = t0 = time.monotonic()
+            try:
+                self._pubs[slot].put(build(seq))
+                outcome = "sent"
+            except Exception:  # the session is closing under us; the message never left, and is counted so
+                outcome = "failed"
+            with self._cond:
+                self._put_since = None
+                self.put_s_max = max(self.put_s_max, time.monotonic() - t0)
+                self.counts[f"{slot} {outcome}"] += 1
+
+    def close(self, timeout_s: float = 6.0) -> None:
+        """Stop the thread; what was offered and not put yet is counted as unsent. A put under way is waited for up
+        to `timeout_s` (zenoh gives up on a blocked link after 5 s)."""
+        with self._cond:
+            self._closed = True
+            for slot in self._pending:
+                self.counts[f"{slot} unsent at stop"] += 1
+            self._pending.clear()
+            self._cond.notify_all()
+        self._thread.join(timeout=timeout_s)
