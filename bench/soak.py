@@ -1,23 +1,43 @@
 """Soak: a long realtime run of 20 agents under bursty loss — resident memory stays flat, no message is lost
-that the channel model did not decide, the recording stays readable. A benchmark, not a test (10 minutes)."""
+that the channel model did not decide, the recording stays readable. A benchmark, not a test (10 minutes).
+
+At 20 Hz, not the 50 Hz of the runtime suite: 20 agent processes at 50 Hz saturate this 2-core machine (a sixth
+of the agents' periods missed their deadline, the world fell behind and re-based its schedule, and the swarm did
+not coordinate in 10 minutes), and a soak measures what a run costs over time, not how an overloaded host copes.
+`SOAK_RATE_HZ` in the environment overrides it.
+
+Memory is sampled every 2 s per process from /proc. Warm-up ends a minute into the run (a quarter of a quick
+one); the slope is the least-squares fit of RSS from there to the world's last tick. What the coordinator does
+after that (trajectory.npz, the convergence report, reconciling the recording) scales with the run by the
+trajectory contract, and is reported as its own peak.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import msgspec
+import numpy as np
 
 from swarm.scenario import BurstSpec, ChannelSpec, GraphSpec, load_scenario
 
-TITLE = "Soak: 20 agents, realtime, Gilbert–Elliott loss — memory, zenoh drops, recording"
+TITLE = "Soak: 20 agents, realtime, Gilbert–Elliott loss — memory, message accounting, recording"
 ROOT = Path(__file__).resolve().parent.parent
+N_AGENTS = 20
+RATE_HZ = float(os.environ.get("SOAK_RATE_HZ", "20"))
+SAMPLE_S = 2.0  # the memory probe's period
+FLAT_MB_PER_MIN = 0.5  # flat: over a 10-minute run, less than 5 MB on a process of 60–250 MB
+SEC_MEMORY = ("resident memory (MB; agents: mean over processes, slope: the steepest; peak: after the last tick, "
+              "while the coordinator writes trajectory.npz and reconciles the recording)")
 
 
 def _rss_kb(pid: int) -> int | None:
@@ -39,19 +59,34 @@ def _processes(run_id: str) -> dict[int, str]:
             cmd = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if run_id.encode() in cmd and b"coordinator.cli" in cmd:
-            # the ghost is a `swarm reference` child of the coordinator: its memory is not the coordinator's
-            role = ("world" if b"world" in cmd else "agent" if b"agent" in cmd
-                    else "ghost reference" if b"reference" in cmd else "coordinator")
-            out[int(d.name)] = role
+        if b"coordinator.cli" not in cmd:
+            continue
+        if run_id.encode() in cmd:
+            role = "world" if b"world" in cmd else "agent" if b"agent" in cmd else "coordinator"
+        elif b"reference" in cmd and any(b"lieswarm-ghost-" in c for c in cmd):
+            role = "ghost reference"  # the recorder's child (`swarm reference`): its memory is not the coordinator's
+        else:
+            continue
+        out[int(d.name)] = role
     return out
+
+
+def _slope_mb_per_min(series: list[tuple[float, int]]) -> float | None:
+    if len(series) < 3:
+        return None
+    t = np.array([s for s, _ in series]) / 60.0
+    mb = np.array([kb for _, kb in series]) / 1024.0
+    return float(np.polyfit(t, mb, 1)[0])
 
 
 def run(quick: bool) -> list[dict]:
     duration_s = 40.0 if quick else 600.0
-    sc = load_scenario("tc-biinvariant-so3-ring", n_agents=20, duration_s=duration_s, dt_s=0.02)
+    warm_s = 0.25 * duration_s if quick else 60.0
+    sc = load_scenario("tc-biinvariant-so3-ring", n_agents=N_AGENTS, duration_s=duration_s, dt_s=1.0 / RATE_HZ)
     sc = msgspec.structs.replace(sc, graph=GraphSpec(kind="ring"),
                                  channel=ChannelSpec(burst=BurstSpec(p_enter=0.05, p_exit=0.2)))
+    samples: dict[int, list[tuple[float, int]]] = {}
+    roles: dict[int, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         (tmp_path / "sc.toml").write_text(sc.to_toml())
@@ -60,43 +95,129 @@ def run(quick: bool) -> list[dict]:
         env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path), "PYTHONPATH": str(ROOT)}
         proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", str(tmp_path / "sc.toml"),
                                  "--clock", "realtime", "--run-id", run_id, "--out", str(out)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
                                 start_new_session=True)
-        samples: dict[str, list[tuple[float, int]]] = {}
         t0 = time.monotonic()
+        started: list[float] = []
+
+        def read_stderr() -> None:  # the coordinator's status lines; the start line is when the run's clock starts
+            for line in proc.stderr:
+                if not started and re.search(r"coordinator: start:", line):
+                    started.append(time.monotonic() - t0)
+
+        reader = threading.Thread(target=read_stderr, daemon=True)
+        reader.start()
         try:
             while proc.poll() is None:
                 now = time.monotonic() - t0
-                by_role: dict[str, int] = {}
                 for pid, role in _processes(run_id).items():
                     kb = _rss_kb(pid)
                     if kb is not None:
-                        by_role[role] = max(by_role.get(role, 0), kb)
-                for role, kb in by_role.items():
-                    samples.setdefault(role, []).append((now, kb))
-                time.sleep(2.0)  # sampling period of the memory probe
+                        roles[pid] = role
+                        samples.setdefault(pid, []).append((now, kb))
+                time.sleep(SAMPLE_S)  # the probe's period: it samples, it does not synchronise with anything
         except BaseException:
             os.killpg(proc.pid, signal.SIGKILL)
             raise
+        reader.join(timeout=5.0)
         summary = json.loads((out / "summary.json").read_text())
         check = None
         rrd = out / "recording.rrd"
         if rrd.exists():
-            check = subprocess.run([sys.executable, "-m", "coordinator.cli", "check", str(rrd)], capture_output=True,
-                                   text=True, env=env, cwd=ROOT).returncode
-    links = summary.get("links", [])
-    rows = []
-    for role, series in sorted(samples.items()):
-        # after start-up (first 20 % of the run): growth of the largest process of that role
-        settled = [kb for t, kb in series if t > 0.2 * duration_s] or [kb for _, kb in series]
-        rows.append({"role": role, "duration_s": duration_s, "rss_start_mb": settled[0] / 1024,
-                     "rss_end_mb": settled[-1] / 1024, "rss_max_mb": max(settled) / 1024,
-                     "growth": settled[-1] / settled[0] if settled[0] else None})
-    rows.append({"role": "links", "duration_s": duration_s,
-                 "sent": sum(lk["sent"] for lk in links), "received": sum(lk["received"] for lk in links),
-                 "dropped_zenoh": sum(lk["dropped_zenoh"] for lk in links),
-                 "dropped_channel": sum(lk["dropped_channel"] for lk in links),
-                 "ticks": f"{summary['ticks']}/{summary['n_steps']}",
-                 "coordinated": summary.get("convergence", {}).get("coordinated"),
-                 "swarm check exit": check})
+            res = subprocess.run([sys.executable, "-m", "coordinator.cli", "check", str(rrd), "--json"],
+                                 capture_output=True, text=True, env=env, cwd=ROOT)
+            try:
+                check = {"exit": res.returncode, **json.loads(res.stdout)}
+            except ValueError:
+                check = {"exit": res.returncode}
+    t_start = started[0] if started else 0.0
+    done = [e["wall_s"] for e in summary.get("events", []) if e["source"] == "world" and e["kind"] == "done"]
+    t_ticks_end = t_start + (done[0] if done else duration_s)
+    rows = _memory_rows(samples, roles, t_start + warm_s, t_ticks_end)
+    rows += _message_rows(summary)
+    rows.append(_run_row(summary, check, duration_s))
     return rows
+
+
+def _memory_rows(samples, roles, t_warm: float, t_end: float) -> list[dict]:
+    rows = []
+    for role in ("coordinator", "world", "agent", "ghost reference"):
+        pids = [p for p, r in roles.items() if r == role]
+        if not pids:
+            continue
+        if role == "ghost reference":  # a computation of its own, not a process that runs with the run
+            rows.append({"section": SEC_MEMORY, "role": role, "processes": len(pids),
+                         "peak": max(kb for p in pids for _, kb in samples[p]) / 1024})
+            continue
+        warm, end, slopes, peaks_after = [], [], [], []
+        for p in pids:
+            during = [(t, kb) for t, kb in samples[p] if t_warm <= t <= t_end]
+            if not during:
+                during = samples[p]
+            warm.append(during[0][1] / 1024)
+            end.append(during[-1][1] / 1024)
+            s = _slope_mb_per_min(during)
+            if s is not None:
+                slopes.append(s)
+            after = [kb for t, kb in samples[p] if t > t_end]
+            if after:
+                peaks_after.append(max(after) / 1024)
+        rows.append({"section": SEC_MEMORY, "role": role, "processes": len(pids), "at warm-up": float(np.mean(warm)),
+                     "at the last tick": float(np.mean(end)), "slope MB/min": max(slopes, key=abs) if slopes else None,
+                     "peak": max(peaks_after) if peaks_after else None})
+    return rows
+
+
+def _message_rows(summary: dict) -> list[dict]:
+    links = summary.get("links", [])
+    agents = [c for src, c in summary.get("counters", {}).items() if src.startswith("agent/")]
+
+    def total(key: str) -> int:
+        return int(sum(a.get(key, 0) for a in agents))
+
+    sec = ("messages (published: per publisher; the rest per link, each state once per neighbour that hears it; "
+           "received counts what arrived, the channel model then drops some)")
+    return [
+        {"section": sec, "what": "states", "published": total("states sent"),
+         "superseded before publishing (counted)": total("states superseded"),
+         "sent over links": sum(lk["sent"] for lk in links), "received": sum(lk["received"] for lk in links),
+         "lost by zenoh (sequence gaps)": sum(lk["dropped_zenoh"] for lk in links),
+         "dropped by the channel model": sum(lk["dropped_channel"] for lk in links),
+         "longest put ms": max((a.get("longest put (ms)", 0) for a in agents), default=None)},
+        {"section": sec, "what": "commands", "published": total("commands sent"),
+         "superseded before publishing (counted)": total("commands superseded")},
+    ]
+
+
+def _run_row(summary: dict, check: dict | None, duration_s: float) -> dict:
+    world = summary.get("counters", {}).get("world", {})
+    agents = [c for src, c in summary.get("counters", {}).items() if src.startswith("agent/")]
+    ticks = summary.get("n_steps") or 1
+    conv = summary.get("convergence") or {}
+    return {"section": "run and recording", "duration s": duration_s, "rate Hz": RATE_HZ,
+            "ticks": f"{summary['ticks']}/{summary['n_steps']}",
+            "world deadline misses %": 100.0 * world.get("deadline misses", 0) / ticks,
+            "agent deadline misses %": 100.0 * sum(a.get("deadline misses", 0) for a in agents)
+            / max(1, ticks * len(agents)),
+            "coordinated": conv.get("coordinated"), "t_coordinated s": conv.get("t_coordinated_s"),
+            "recording MB": (summary.get("recorder") or {}).get("bytes", 0) / 1e6,
+            "recording readable": None if check is None else check["exit"] in (0, 1) and "ticks" in check,
+            "recorded ticks": None if check is None else check.get("ticks"),
+            "swarm check agrees": None if check is None else (check.get("summary_agrees") or {}).get("agrees")}
+
+
+def summary(rows: list[dict]) -> list[str]:
+    out = []
+    for r in rows:
+        if r.get("slope MB/min") is not None:
+            flat = abs(r["slope MB/min"]) < FLAT_MB_PER_MIN
+            out.append(f"{r['role']}: {'flat' if flat else 'NOT flat'} ({r['slope MB/min']:+.2f} MB/min, "
+                       f"{r['at warm-up']:.0f} → {r['at the last tick']:.0f} MB; target |slope| < "
+                       f"{FLAT_MB_PER_MIN:g} MB/min)")
+    states = next((r for r in rows if r.get("what") == "states"), None)
+    if states:
+        z = states["lost by zenoh (sequence gaps)"]
+        out.append(f"states lost without a decision (zenoh): {z} of {states['sent']:,} sent"
+                   + (" — every other loss was the channel model's, or a supersession counted by its sender"
+                      if z == 0 else ""))
+    return out
