@@ -325,7 +325,16 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     # -- recording (coordinator/_recorder.py): its own subscribers on this session, from before any child starts
     recorder = None
     if record:
-        from coordinator._recorder import attach_recorder
+        # The live recording has no footer (see Recorder), and Rerun's logger — set up from RUST_LOG when rerun is
+        # first imported — would warn about that on every run. Only that line is silenced, and only by default.
+        quiet = "RUST_LOG" not in os.environ and "rerun" not in sys.modules
+        if quiet:
+            os.environ["RUST_LOG"] = "warn,re_log_encoding::rrd::file_sink=error"
+        try:
+            from coordinator._recorder import attach_recorder
+        finally:
+            if quiet:
+                del os.environ["RUST_LOG"]
 
         recorder = attach_recorder(node, sc, out / "recording.rrd", run_id=run_id, view=view, ghost=ghost,
                                    echo=status.echo)
