@@ -50,7 +50,14 @@ def _rss_kb(pid: int) -> int | None:
     return None
 
 
-def _processes(run_id: str) -> dict[int, str]:
+def _ppid(pid: int) -> int | None:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _processes(run_id: str, coordinator_pid: int) -> dict[int, str]:
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -63,7 +70,7 @@ def _processes(run_id: str) -> dict[int, str]:
             continue
         if run_id.encode() in cmd:
             role = "world" if b"world" in cmd else "agent" if b"agent" in cmd else "coordinator"
-        elif b"reference" in cmd and any(b"lieswarm-ghost-" in c for c in cmd):
+        elif b"reference" in cmd and _ppid(int(d.name)) == coordinator_pid:
             role = "ghost reference"  # the recorder's child (`swarm reference`): its memory is not the coordinator's
         else:
             continue
@@ -110,7 +117,7 @@ def run(quick: bool) -> list[dict]:
         try:
             while proc.poll() is None:
                 now = time.monotonic() - t0
-                for pid, role in _processes(run_id).items():
+                for pid, role in _processes(run_id, proc.pid).items():
                     kb = _rss_kb(pid)
                     if kb is not None:
                         roles[pid] = role

@@ -907,7 +907,7 @@ class Recorder:
         self.channels["state"].check = None
         self.G = G
         # No footer: the file sink would keep a manifest entry per chunk in memory until the end of the run (measured:
-        # ~2 MB per 1,000 ticks of 20 agents, the larger part of the coordinator's growth). Without it the file is
+        # ~2 MB per 1,000 ticks of 20 agents, a third of the coordinator's growth at 50 Hz). Without it the file is
         # still a complete .rrd, read by `swarm check` and the viewer; `rerun rrd optimize` adds one afterwards.
         self.rec = _stream(self.path, recording_id=run_id, bp=blueprint(sc, ghost=ghost), view=view, echo=self.echo,
                            footer=False)

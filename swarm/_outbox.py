@@ -36,7 +36,7 @@ class Outbox:
     def __init__(self, publishers: dict[str, Any], *, name: str = "outbox") -> None:
         self._pubs = dict(publishers)
         self._cond = threading.Condition()
-        self._pending: dict[str, Callable[[int], bytes]] = {}  # slot → builder; insertion order is offer order
+        self._pending: dict[str, Callable[[int], bytes]] = {}  # slot → builder; the longest-waiting slot first
         self.seq = dict.fromkeys(self._pubs, 0)  # the sequence number the slot's next put will carry
         self.counts: Counter[str] = Counter()  # "<slot> sent", "<slot> superseded", "<slot> failed", ...
         self.put_s_max = 0.0  # the longest single put: how long a congested link held the thread
@@ -51,7 +51,9 @@ class Outbox:
         with self._cond:
             if self._closed:
                 return
-            if self._pending.pop(slot, None) is not None:
+            if slot in self._pending:
+                # replaced where it waits: moving it behind the other slots would starve it whenever the thread is
+                # slower than the loop (each new state would go first, each command be replaced again)
                 self.counts[f"{slot} superseded"] += 1
             self._pending[slot] = build
             self._cond.notify()

@@ -83,6 +83,36 @@ def test_slots_are_put_in_offer_order_and_unsent_messages_are_counted_at_close()
     assert box2.counts["state sent"] + box2.counts["state unsent at stop"] + box2.counts["state superseded"] == 2
 
 
+def test_a_slow_thread_still_serves_every_slot():
+    """When the thread manages one put per tick and the loop offers two (a state and a command), each slot keeps
+    being served, the longest-waiting first: commands are not starved behind a stream of fresher states."""
+    sent: list[str] = []
+    gate, done = threading.Semaphore(0), threading.Semaphore(0)
+
+    class SlowPub:
+        def __init__(self, slot: str) -> None:
+            self.slot = slot
+
+        def put(self, payload: bytes) -> None:
+            assert gate.acquire(timeout=10.0)
+            sent.append(self.slot)
+            done.release()
+
+    box = Outbox({"state": SlowPub("state"), "cmd": SlowPub("cmd")})
+    try:
+        for _ in range(20):
+            box.offer("state", _build("s"))
+            box.offer("cmd", _build("c"))
+            gate.release()  # one put per tick
+            assert done.acquire(timeout=5.0)
+    finally:
+        for _ in range(3):
+            gate.release()
+        box.close()
+    assert sent[:20].count("cmd") >= 9 and sent[:20].count("state") >= 9, sent
+    assert box.counts["cmd superseded"] > 0 and box.counts["state superseded"] > 0
+
+
 _SINK = r"""
 import json, sys, threading
 sys.path.insert(0, sys.argv[1])
