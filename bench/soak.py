@@ -224,7 +224,7 @@ def summary(rows: list[dict]) -> list[str]:
     states = next((r for r in rows if r.get("what") == "states"), None)
     if states:
         z = states["lost by zenoh (sequence gaps)"]
-        out.append(f"states lost without a decision (zenoh): {z} of {states['sent']:,} sent"
+        out.append(f"states lost without a decision (zenoh): {z} of {states['sent over links']:,} sent over links"
                    + (" — every other loss was the channel model's, or a supersession counted by its sender"
                       if z == 0 else ""))
     return out
