@@ -25,6 +25,7 @@ import numpy as np
 import zenoh
 
 from swarm._node import Node, wall_ns
+from swarm._outbox import Outbox
 from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher, declare_token
@@ -114,10 +115,12 @@ class HostedAgents(Node):
         realtime = clock == "realtime"
         self._state_key = self.keys.hosted_state(self.block)
         self._cmd_key = self.keys.hosted_cmd(self.block)
-        # the same QoS choices as a single agent's, for the same reasons (agent/_process.py)
-        self._state_pub = declare_publisher(self.session, self._state_key, congestion="drop" if realtime else "block",
-                                            express=realtime)
+        # the same QoS choices as a single agent's, for the same reasons (agent/_process.py): BLOCK, and in realtime
+        # put from an outbox thread so that a congested link never stalls the control loop (swarm/_outbox.py)
+        self._state_pub = declare_publisher(self.session, self._state_key, congestion="block", express=realtime)
         self._cmd_pub = declare_publisher(self.session, self._cmd_key, congestion="block", express=realtime)
+        self._outbox = (Outbox({"state": self._state_pub, "cmd": self._cmd_pub}, name=f"host-{self.block}-outbox")
+                        if realtime else None)
         s = self.session
         self._subs = [s.declare_subscriber(self.keys.poses(self.block), self._on_poses),
                       s.declare_subscriber(self.keys.control("fault"), self._on_fault)]
@@ -315,21 +318,36 @@ class HostedAgents(Node):
         self.counters["switched to per-link channel models"] += 1
 
     def _publish_states(self, tick: int, t_s: float, agents: np.ndarray, g: np.ndarray) -> None:
-        seq = self._seq_out[agents].copy()
-        self._seq_out[agents] += 1
-        aux, xi = self.aux[agents], self.xi_prev[agents]
-        msg = StateBatch(v=SCHEMA_VERSION, tick=tick, t_s=t_s, stamp_ns=wall_ns(), agents=tuple(agents.tolist()),
-                         seq=tuple(seq.tolist()), g=flat(g), aux=flat(aux), xi=flat(xi))
-        self._state_pub.put(self.channels["states"].encode(msg, key=self._state_key))
-        for k in agents.tolist():
-            self.agent_counters[k]["states sent"] += 1
-        # to the agents of this host: in memory, through the same bookkeeping as a message heard over zenoh
-        self._store(agents, tick, t_s, msg.stamp_ns, seq, g, aux, xi, local=True)
+        aux, xi, stamp_ns = self.aux[agents], self.xi_prev[agents], wall_ns()
+        ids, g_flat, aux_flat, xi_flat = tuple(agents.tolist()), flat(g), flat(aux), flat(xi)
+
+        def encode(_batch_seq: int) -> bytes:
+            # each agent's own sequence numbers, assigned when put (realtime: on the outbox's thread), so a
+            # receiver's gap is zenoh's loss alone, never a batch this side replaced by a fresher one
+            seq = self._seq_out[agents].copy()
+            self._seq_out[agents] += 1
+            for k in ids:
+                self.agent_counters[k]["states sent"] += 1
+            msg = StateBatch(v=SCHEMA_VERSION, tick=tick, t_s=t_s, stamp_ns=stamp_ns, agents=ids,
+                             seq=tuple(seq.tolist()), g=g_flat, aux=aux_flat, xi=xi_flat)
+            return self.channels["states"].encode(msg, key=self._state_key)
+
+        if self._outbox is not None:
+            self._outbox.offer("state", encode)
+        else:
+            self._state_pub.put(encode(0))
+        # to the agents of this host: in memory, through the same bookkeeping as a message heard over zenoh (the
+        # tick orders them: in-memory hand-over loses nothing)
+        self._store(agents, tick, t_s, stamp_ns, np.full(len(agents), tick, dtype=np.int64), g, aux, xi, local=True)
 
     def _publish_cmds(self, tick: int, agents: np.ndarray, xi: np.ndarray, used: list[tuple[int, ...]]) -> None:
         msg = CmdBatch(v=SCHEMA_VERSION, tick=tick, seq=tick, agents=tuple(agents.tolist()), xi=flat(xi),
                        used=tuple(used))
-        self._cmd_pub.put(self.channels["cmds"].encode(msg, key=self._cmd_key))
+        payload = self.channels["cmds"].encode(msg, key=self._cmd_key)
+        if self._outbox is not None:
+            self._outbox.offer("cmd", lambda _seq: payload)
+        else:
+            self._cmd_pub.put(payload)
         for k in agents.tolist():
             self.agent_counters[k]["commands sent"] += 1
 
@@ -564,7 +582,20 @@ class HostedAgents(Node):
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
+        self._close_outbox()
         self.report_counters()
+
+    def _close_outbox(self) -> None:
+        """Realtime: what the outbox put, superseded, or had not put yet, into the host's counters."""
+        if self._outbox is None:
+            return
+        self._outbox.close()
+        names = {"state": "state batches", "cmd": "command batches"}
+        for key, n in self._outbox.counts.items():
+            slot, _, what = key.partition(" ")
+            self.counters[f"{names[slot]} {what}"] = n
+        self.counters["longest put (ms)"] = round(1e3 * self._outbox.put_s_max, 1)
+        self._outbox = None
 
     def report_counters(self, extra: dict | None = None) -> None:
         """Each hosted agent reports as `agent/K` (what a separate agent reports); the host reports its own."""
@@ -586,6 +617,7 @@ class HostedAgents(Node):
                                  **(extra or {})})
 
     def close(self) -> None:
+        self._close_outbox()
         for s in self._subs:
             s.undeclare()
         for toks in self._agent_tokens.values():
