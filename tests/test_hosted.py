@@ -3,6 +3,7 @@ identity. Real processes, real zenoh on loopback; the reference swarm is the ora
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import msgspec
@@ -159,3 +160,54 @@ def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path)
     assert not tr.alive[-1, 4] and tr.alive[-1, [0, 1, 2, 3, 5]].all()
     link = next(lk for lk in summary["links"] if lk["src"] == 1 and lk["dst"] == 2)
     assert link["channel"].get("dropped: loss", 0) > 0
+
+
+def test_garbage_and_forged_batches_change_nothing_and_are_counted(tmp_path):
+    """Unsigned and malformed batches on every hosted key of a lockstep run: the run still equals the reference,
+    and every process that heard them counted them."""
+    import msgspec
+
+    from swarm.transport import LivelinessWatcher, ZenohOptions, open_session
+    from swarm.wire import Channel
+    from tests.test_runtime import _Lines, _spawn
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=3.0, seed=SEED)
+    endpoint = free_tcp_endpoint()
+    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "hosted-fuzz", "--listen", endpoint,
+                       "--agents-per-process", "2", "--no-ghost")
+    lines = _Lines(proc)
+    keys = Keys("hosted-fuzz")
+    nan, eye, V = float("nan"), tuple(np.eye(3).ravel().tolist()), SCHEMA_VERSION
+    bad = [StateBatch(v=V, tick=5, t_s=0.0, stamp_ns=0, agents=(0, 1), seq=(9, 9), g=(nan,) * 18, aux=(0.0,) * 6,
+                      xi=(0.0,) * 6),
+           StateBatch(v=V, tick=5, t_s=0.0, stamp_ns=0, agents=(2, 3), seq=(9, 9), g=eye * 2, aux=(0.0,) * 6,
+                      xi=(0.0,) * 6),  # agents of another block
+           CmdBatch(v=V, tick=5, seq=5, agents=(0, 1), xi=(0.0,) * 5, used=((), ())),
+           CmdBatch(v=V, tick=5, seq=5, agents=(0,), xi=(0.0,) * 3, used=((7,),)),
+           PoseBatch(v=V, tick=5, t_s=0.0, agents=(0, 1), g=(2.0,) * 18)]
+    raw = [b"", b"\x00\xff garbage", msgspec.msgpack.encode([1, 2, 3])] + [msgspec.msgpack.encode(m) for m in bad]
+    targets = [keys.hosted_state("0-1"), keys.hosted_cmd("0-1"), keys.poses("0-1"), keys.poses("2-3")]
+    try:
+        lines.wait_for("coordinator: start", timeout=120)
+        secret = bytes.fromhex(json.loads((out / "run.json").read_text())["secret"])
+        signer = Channel(StateBatch, secret=secret)  # a participant with the secret but buggy output
+        with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
+            with LivelinessWatcher(s, keys.alive_all()) as watcher:
+                watcher.wait_alive([keys.alive("world"), keys.alive("host", "0-1"), keys.alive("host", "2-3")],
+                                   timeout=20)
+            for _ in range(3):
+                for key in targets:
+                    for payload in raw:
+                        s.put(key, payload)
+                    for m in bad:
+                        s.put(key, signer.encode(m, key=key))
+        assert proc.wait(timeout=120) in (0, 1), lines.text()  # 1: not yet coordinated after 3 s
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = assert_matches_reference(sc, out)
+    rejected = summary["rejected"]
+    for who in ("world", "host/0-1", "host/2-3", "coordinator"):
+        assert who in rejected and any("bad signature" in k for k in rejected[who]), (who, rejected)
+    assert any("outside the key's block" in k for k in rejected["coordinator"]), rejected["coordinator"]
+    assert any("non-finite" in k for k in rejected["host/2-3"]), rejected["host/2-3"]
