@@ -30,7 +30,7 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher, declare_token
 from swarm.wire import SCHEMA_VERSION, CmdBatch, StateBatch, flat, format_block
-from topology import LinkFaults, build_in_links, build_schedule, needs_channel, receive
+from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, needs_channel, receive
 
 __all__ = ["HostedAgents", "parse_ids"]
 
@@ -266,43 +266,22 @@ class HostedAgents(Node):
 
     def _apply_fault(self, msg, tick: int) -> list[tuple[str, str]]:
         """A live fault, from `tick`, for the agents hosted here: (event source, text) of what changed."""
-        dt = self.scenario.dt_s
-        until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
-        hosted = lambda k: 0 <= k < len(self.mine) and bool(self.mine[k])  # noqa: E731
-        if msg.action == "fail" and hosted(msg.edge[1]):
-            self.faults.fail(msg.edge, until_step=until)
-            return [(f"agent/{msg.edge[1]}", f"link {msg.edge[0]}→{msg.edge[1]} failed"
-                     + (f" for {msg.for_s:g} s" if msg.for_s else ""))]
-        if msg.action == "heal" and (msg.edge is None or hosted(msg.edge[1])):
-            before = set(self.faults.failed)
-            self.faults.heal(msg.edge)
-            healed = sorted(before - set(self.faults.failed))
-            return [(f"agent/{k}", f"healed {j}→{k}") for j, k in healed]
-        if msg.action == "partition" and any(hosted(a) for grp in msg.groups for a in grp):
-            self.faults.split(msg.groups, until_step=until)
-            text = "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
-            # each hosted agent named in a group says so, as a separate agent would
-            return [(f"agent/{a}", text) for a in sorted({a for grp in msg.groups for a in grp if hosted(a)})]
-        if msg.action == "rejoin" and self.faults.partition is not None:
-            named = sorted({a for grp in self.faults.partition for a in grp if hosted(a)})
-            self.faults.rejoin()
-            return [(f"agent/{a}", "rejoined") for a in named]
-        if msg.action == "link" and hosted(msg.edge[1]) and (msg.edge[0], msg.edge[1]) in self._edge_index:
-            from dataclasses import replace
+        def hosted(k: int) -> bool:
+            return 0 <= k < len(self.mine) and bool(self.mine[k])
 
-            j, k = msg.edge
-            if self.perfect:
-                self._use_link_models()
-            link = self.in_links[k][j]
-            p = link.model.params
-            link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
-                                    delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
-                                    jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
-            q = link.model.params
-            return [(f"agent/{k}", f"link {j}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms")]
-        if msg.action == "kill" and hosted(msg.agent):
+        if msg.action == "kill" and msg.agent is not None and hosted(msg.agent):
             self._gone_pending.add(int(msg.agent))
-        return []
+            return []
+        done = apply_live_fault(msg, tick=tick, dt_s=self.scenario.dt_s, faults=self.faults, receives=hosted,
+                                link_of=self._link_of)
+        return [(f"agent/{k}", text) for k, text in done]
+
+    def _link_of(self, j: int, k: int):
+        if (j, k) not in self._edge_index:
+            return None
+        if self.perfect:
+            self._use_link_models()
+        return self.in_links[k][j]
 
     def _use_link_models(self) -> None:
         """From the perfect path to every link's own receiving end (a live `swarm link` impairs one): called with

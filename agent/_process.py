@@ -11,7 +11,6 @@ import heapq
 import threading
 import time
 from collections import defaultdict
-from dataclasses import replace
 
 import numpy as np
 import zenoh
@@ -22,7 +21,7 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
 from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat, parse_block
-from topology import LinkFaults, build_in_links, build_schedule, receive
+from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, receive
 
 __all__ = ["AgentProcess", "run_agent"]
 
@@ -148,31 +147,9 @@ class AgentProcess(Node):
 
     def _apply_fault(self, msg, tick: int) -> str:
         """Apply a live fault from `tick` (called with the lock held); returns what changed, or ''."""
-        k, dt = self.k, self.scenario.dt_s
-        until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
-        if msg.action == "fail" and msg.edge[1] == k:
-            self.faults.fail(msg.edge, until_step=until)
-            return f"link {msg.edge[0]}→{k} failed" + (f" for {msg.for_s:g} s" if msg.for_s else "")
-        if msg.action == "heal" and (msg.edge is None or msg.edge[1] == k):
-            before = set(self.faults.failed)
-            self.faults.heal(msg.edge)
-            healed = before - set(self.faults.failed)
-            return "healed " + ", ".join(f"{j}→{kk}" for j, kk in sorted(healed)) if healed else ""
-        if msg.action == "partition" and any(k in grp for grp in msg.groups):
-            self.faults.split(msg.groups, until_step=until)
-            return "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups)
-        if msg.action == "rejoin" and self.faults.partition is not None:
-            self.faults.rejoin()
-            return "rejoined"
-        if msg.action == "link" and msg.edge[1] == k and msg.edge[0] in self.in_links:
-            link = self.in_links[msg.edge[0]]
-            p = link.model.params
-            link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
-                                    delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
-                                    jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
-            q = link.model.params
-            return f"link {msg.edge[0]}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms"
-        return ""
+        done = apply_live_fault(msg, tick=tick, dt_s=self.scenario.dt_s, faults=self.faults,
+                                receives=lambda k: k == self.k, link_of=lambda j, _k: self.in_links.get(j))
+        return "; ".join(text for _, text in done)
 
     def _release_delayed(self) -> None:
         """Realtime: messages whose emulated delay has passed become their sender's latest state."""

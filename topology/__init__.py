@@ -13,6 +13,7 @@ from topology._graphs import (
     to_adjacency,
 )
 from topology._link import InLink, build_in_links, channel_seed, link_params, needs_channel, receive
+from topology._live import apply_live_fault
 from topology._schedule import (
     FixedSchedule,
     LinkFaults,
@@ -35,6 +36,7 @@ __all__ = [
     "PeriodicSchedule",
     "Schedule",
     "ScriptedSchedule",
+    "apply_live_fault",
     "base_edges",
     "binary_tree",
     "build_in_links",
