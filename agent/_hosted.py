@@ -25,11 +25,12 @@ import numpy as np
 import zenoh
 
 from swarm._node import Node, wall_ns
+from swarm._outbox import Outbox
 from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher, declare_token
 from swarm.wire import SCHEMA_VERSION, CmdBatch, StateBatch, flat, format_block
-from topology import LinkFaults, build_in_links, build_schedule, needs_channel, receive
+from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, needs_channel, receive
 
 __all__ = ["HostedAgents", "parse_ids"]
 
@@ -72,6 +73,9 @@ class HostedAgents(Node):
         self._edge_keys = into[:, 0] * n + into[:, 1]  # sorted: a link's counters are at its key's rank
         self.link_edges = into
         self._edge_index = {(int(j), int(k)): e for e, (j, k) in enumerate(into.tolist())}
+        self._outs: dict[int, list[int]] = {}
+        for j, k in into.tolist():
+            self._outs.setdefault(j, []).append(k)
         law = sc.build_law()
         _, aux0 = initial_state(sc, law)
         G = sc.lie_group()
@@ -96,6 +100,7 @@ class HostedAgents(Node):
         self._poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tick → (agents, g)
         self._dead: set[int] = set()  # agents elsewhere whose token is gone
         self._gone: set[int] = set()  # hosted agents that left (scripted or live kill)
+        self._gone_pending: set[int] = set()  # live kills received, applied at the next tick
         self.faults = LinkFaults()
         self._pending_faults: list[tuple[int, object]] = []
         self._delayed: list[tuple[float, int, int, int, tuple]] = []  # realtime channel path heap
@@ -103,16 +108,19 @@ class HostedAgents(Node):
         self.agent_counters = {int(k): Counter() for k in self.ids}
         self.latencies_ms: list[float] = []
         self._seq_out = np.zeros(n, dtype=np.int64)
+        self._agent_tokens = {}
         self._tick = 0
         super().__init__(sc, role="host", index=self.block, run_id=run_id, zenoh_options=zenoh_options)
         self.name = f"host/{self.block}"
         realtime = clock == "realtime"
         self._state_key = self.keys.hosted_state(self.block)
         self._cmd_key = self.keys.hosted_cmd(self.block)
-        # the same QoS choices as a single agent's, for the same reasons (agent/_process.py)
-        self._state_pub = declare_publisher(self.session, self._state_key, congestion="drop" if realtime else "block",
-                                            express=realtime)
+        # the same QoS choices as a single agent's, for the same reasons (agent/_process.py): BLOCK, and in realtime
+        # put from an outbox thread so that a congested link never stalls the control loop (swarm/_outbox.py)
+        self._state_pub = declare_publisher(self.session, self._state_key, congestion="block", express=realtime)
         self._cmd_pub = declare_publisher(self.session, self._cmd_key, congestion="block", express=realtime)
+        self._outbox = (Outbox({"state": self._state_pub, "cmd": self._cmd_pub}, name=f"host-{self.block}-outbox")
+                        if realtime else None)
         s = self.session
         self._subs = [s.declare_subscriber(self.keys.poses(self.block), self._on_poses),
                       s.declare_subscriber(self.keys.control("fault"), self._on_fault)]
@@ -197,12 +205,8 @@ class HostedAgents(Node):
             self._cond.notify_all()
 
     def _out_here(self, j: int) -> list[int]:
-        outs = getattr(self, "_outs", None)
-        if outs is None:
-            outs = self._outs = {}
-            for jj, kk in self.link_edges.tolist():
-                outs.setdefault(jj, []).append(kk)
-        return outs.get(j, [])
+        """The hosted agents j sends to."""
+        return self._outs.get(j, [])
 
     def _on_fault(self, sample: zenoh.Sample) -> None:
         msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -228,7 +232,7 @@ class HostedAgents(Node):
     def announce(self, *, peers: list[str], timeout_s: float) -> None:
         # the block's token first: the world learns to batch this block's poses before it sees any of its agents
         self._tokens.append(declare_token(self.session, self.keys.alive("host", self.block)))
-        self._agent_tokens = {int(k): [declare_token(self.session, self.keys.alive("agent", int(k)))]
+        self._agent_tokens: dict[int, list] = {int(k): [declare_token(self.session, self.keys.alive("agent", int(k)))]
                               for k in self.ids}
         self._watcher.wait_alive(peers, timeout=timeout_s)
         for k in self.ids:
@@ -262,59 +266,67 @@ class HostedAgents(Node):
 
     def _apply_fault(self, msg, tick: int) -> list[tuple[str, str]]:
         """A live fault, from `tick`, for the agents hosted here: (event source, text) of what changed."""
-        dt = self.scenario.dt_s
-        until = None if msg.for_s is None else tick + max(1, round(msg.for_s / dt))
-        hosted = lambda k: 0 <= k < len(self.mine) and bool(self.mine[k])  # noqa: E731
-        if msg.action == "fail" and hosted(msg.edge[1]):
-            self.faults.fail(msg.edge, until_step=until)
-            return [(f"agent/{msg.edge[1]}", f"link {msg.edge[0]}→{msg.edge[1]} failed"
-                     + (f" for {msg.for_s:g} s" if msg.for_s else ""))]
-        if msg.action == "heal" and (msg.edge is None or hosted(msg.edge[1])):
-            before = set(self.faults.failed)
-            self.faults.heal(msg.edge)
-            healed = sorted(before - set(self.faults.failed))
-            return [(f"agent/{k}", f"healed {j}→{k}") for j, k in healed]
-        if msg.action == "partition" and any(hosted(a) for grp in msg.groups for a in grp):
-            self.faults.split(msg.groups, until_step=until)
-            return [(self.name, "partition " + " / ".join(",".join(map(str, grp)) for grp in msg.groups))]
-        if msg.action == "rejoin" and self.faults.partition is not None:
-            self.faults.rejoin()
-            return [(self.name, "rejoined")]
-        if msg.action == "link" and hosted(msg.edge[1]) and (msg.edge[0], msg.edge[1]) in self._edge_index:
-            from dataclasses import replace
+        def hosted(k: int) -> bool:
+            return 0 <= k < len(self.mine) and bool(self.mine[k])
 
-            j, k = msg.edge
-            if self.perfect:
-                # the perfect path has no receiving ends to impair: the host would have to switch paths mid-run
-                return [(f"agent/{k}", f"link {j}→{k}: impairments not applied (a hosted block with a perfect "
-                                       "channel has no per-link model; give the scenario a channel)")]
-            link = self.in_links[k][j]
-            p = link.model.params
-            link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
-                                    delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
-                                    jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
-            q = link.model.params
-            return [(f"agent/{k}", f"link {j}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms")]
-        if msg.action == "kill" and hosted(msg.agent):
-            self._gone_pending = getattr(self, "_gone_pending", set()) | {int(msg.agent)}
-        return []
+        if msg.action == "kill" and msg.agent is not None and hosted(msg.agent):
+            self._gone_pending.add(int(msg.agent))
+            return []
+        done = apply_live_fault(msg, tick=tick, dt_s=self.scenario.dt_s, faults=self.faults, receives=hosted,
+                                link_of=self._link_of)
+        return [(f"agent/{k}", text) for k, text in done]
+
+    def _link_of(self, j: int, k: int):
+        if (j, k) not in self._edge_index:
+            return None
+        if self.perfect:
+            self._use_link_models()
+        return self.in_links[k][j]
+
+    def _use_link_models(self) -> None:
+        """From the perfect path to every link's own receiving end (a live `swarm link` impairs one): called with
+        the lock held. A perfect model's decisions depend on the message alone, so links built now decide as
+        they would have all along; in realtime each link starts from the newest state the host holds."""
+        sc = self.scenario
+        self.in_links = {int(k): build_in_links(sc, int(k), sources=self.in_neighbours[int(k)]) for k in self.ids}
+        for j, k in self.link_edges.tolist():
+            if self._tick_j[j] >= 0:
+                payload = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
+                self._latest_link[(j, k)] = (payload, int(self._tick_j[j]), int(self._seq_j[j]), int(self._rx_ns[j]))
+        self.perfect = False
+        self.counters["switched to per-link channel models"] += 1
 
     def _publish_states(self, tick: int, t_s: float, agents: np.ndarray, g: np.ndarray) -> None:
-        seq = self._seq_out[agents].copy()
-        self._seq_out[agents] += 1
-        aux, xi = self.aux[agents], self.xi_prev[agents]
-        msg = StateBatch(v=SCHEMA_VERSION, tick=tick, t_s=t_s, stamp_ns=wall_ns(), agents=tuple(agents.tolist()),
-                         seq=tuple(seq.tolist()), g=flat(g), aux=flat(aux), xi=flat(xi))
-        self._state_pub.put(self.channels["states"].encode(msg, key=self._state_key))
-        for k in agents.tolist():
-            self.agent_counters[k]["states sent"] += 1
-        # to the agents of this host: in memory, through the same bookkeeping as a message heard over zenoh
-        self._store(agents, tick, t_s, msg.stamp_ns, seq, g, aux, xi, local=True)
+        aux, xi, stamp_ns = self.aux[agents], self.xi_prev[agents], wall_ns()
+        ids, g_flat, aux_flat, xi_flat = tuple(agents.tolist()), flat(g), flat(aux), flat(xi)
+
+        def encode(_batch_seq: int) -> bytes:
+            # each agent's own sequence numbers, assigned when put (realtime: on the outbox's thread), so a
+            # receiver's gap is zenoh's loss alone, never a batch this side replaced by a fresher one
+            seq = self._seq_out[agents].copy()
+            self._seq_out[agents] += 1
+            for k in ids:
+                self.agent_counters[k]["states sent"] += 1
+            msg = StateBatch(v=SCHEMA_VERSION, tick=tick, t_s=t_s, stamp_ns=stamp_ns, agents=ids,
+                             seq=tuple(seq.tolist()), g=g_flat, aux=aux_flat, xi=xi_flat)
+            return self.channels["states"].encode(msg, key=self._state_key)
+
+        if self._outbox is not None:
+            self._outbox.offer("state", encode)
+        else:
+            self._state_pub.put(encode(0))
+        # to the agents of this host: in memory, through the same bookkeeping as a message heard over zenoh (the
+        # tick orders them: in-memory hand-over loses nothing)
+        self._store(agents, tick, t_s, stamp_ns, np.full(len(agents), tick, dtype=np.int64), g, aux, xi, local=True)
 
     def _publish_cmds(self, tick: int, agents: np.ndarray, xi: np.ndarray, used: list[tuple[int, ...]]) -> None:
         msg = CmdBatch(v=SCHEMA_VERSION, tick=tick, seq=tick, agents=tuple(agents.tolist()), xi=flat(xi),
                        used=tuple(used))
-        self._cmd_pub.put(self.channels["cmds"].encode(msg, key=self._cmd_key))
+        payload = self.channels["cmds"].encode(msg, key=self._cmd_key)
+        if self._outbox is not None:
+            self._outbox.offer("cmd", lambda _seq: payload)
+        else:
+            self._cmd_pub.put(payload)
         for k in agents.tolist():
             self.agent_counters[k]["commands sent"] += 1
 
@@ -371,9 +383,9 @@ class HostedAgents(Node):
         # the world stops a scripted kill's agent at its tick (it is no longer in the batch): so does the host
         for k in sorted(self.schedule.killed_at(tick) & set(self.ids.tolist())):
             self._leave_agent(k, tick, "scripted kill")
-        for k in sorted(getattr(self, "_gone_pending", set())):
+        for k in sorted(self._gone_pending):
             self._leave_agent(k, tick, "killed (swarm kill)")
-        self._gone_pending = set()
+        self._gone_pending.clear()
         keep = np.array([k not in self._gone for k in agents.tolist()], dtype=bool)
         return keep
 
@@ -534,7 +546,7 @@ class HostedAgents(Node):
                 srcs.append(j)
                 lams.append(lam)
                 auxs.append(aux_j)
-            out[k] = (srcs, np.asarray(lams), np.asarray(auxs).reshape(len(srcs), -1))
+            out[k] = (srcs, np.asarray(lams), np.asarray(auxs)) if srcs else ([], None, None)
         return out
 
     def _stall(self, why: str) -> None:
@@ -549,7 +561,20 @@ class HostedAgents(Node):
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
+        self._close_outbox()
         self.report_counters()
+
+    def _close_outbox(self) -> None:
+        """Realtime: what the outbox put, superseded, or had not put yet, into the host's counters."""
+        if self._outbox is None:
+            return
+        self._outbox.close()
+        names = {"state": "state batches", "cmd": "command batches"}
+        for key, n in self._outbox.counts.items():
+            slot, _, what = key.partition(" ")
+            self.counters[f"{names[slot]} {what}"] = n
+        self.counters["longest put (ms)"] = round(1e3 * self._outbox.put_s_max, 1)
+        self._outbox = None
 
     def report_counters(self, extra: dict | None = None) -> None:
         """Each hosted agent reports as `agent/K` (what a separate agent reports); the host reports its own."""
@@ -571,9 +596,10 @@ class HostedAgents(Node):
                                  **(extra or {})})
 
     def close(self) -> None:
+        self._close_outbox()
         for s in self._subs:
             s.undeclare()
-        for toks in getattr(self, "_agent_tokens", {}).values():
+        for toks in self._agent_tokens.values():
             for tok in toks:
                 tok.undeclare()
         super().close()
