@@ -183,14 +183,18 @@ def _rot2_mtv2(e, x) -> tuple:
 
 def rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """R x over a batch of 2×2 or 3×3 matrices R and vectors x."""
-    k = np.shape(R)[-1]
-    return _apply(_rot3_mv if k == 3 else _rot2_mv2, (k,), R, 2, x, 1)
+    R = np.asarray(R, dtype=float)
+    if R.size > 9 * _PER_ELEMENT_MAX:  # a large batch: one einsum beats a transposing copy of the blocks
+        return np.einsum("...ij,...j->...i", R, x)
+    return _apply(_rot3_mv if R.shape[-1] == 3 else _rot2_mv2, (R.shape[-1],), R, 2, x, 1)
 
 
 def rotate_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Rᵀ x over a batch of 2×2 or 3×3 matrices R and vectors x."""
-    k = np.shape(R)[-1]
-    return _apply(_rot3_mtv if k == 3 else _rot2_mtv2, (k,), R, 2, x, 1)
+    R = np.asarray(R, dtype=float)
+    if R.size > 9 * _PER_ELEMENT_MAX:
+        return np.einsum("...ji,...j->...i", R, x)
+    return _apply(_rot3_mtv if R.shape[-1] == 3 else _rot2_mtv2, (R.shape[-1],), R, 2, x, 1)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
