@@ -77,16 +77,18 @@ class WorldProcess(Node):
         # agents' poses go out as one batch per block and tick, their commands come in the same way
         self._cmds_sub = self.session.declare_subscriber(self.keys.hosted_cmd("*"), self._on_cmds)
         self._act = self.law.actuation
+        self._pose_keys = [self.keys.pose(k) for k in range(n)]
+        self._cmd_keys = [self.keys.cmd(k) for k in range(n)]
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         msg = self.channels["cmd"].decode(sample.payload.to_bytes(), key=key)
         if msg is None:
             return
-        if key != self.keys.cmd(msg.agent):
+        if key != self._cmd_keys[msg.agent]:
             self.channels["cmd"].rejected[(key, "agent id does not match key")] += 1
             return
-        if self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:
+        if not self._act.is_full and self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:  # full: C is everything
             self.channels["cmd"].rejected[(key, "outside actuation set C")] += 1
             return
         self._accept(msg, key)
@@ -114,6 +116,7 @@ class WorldProcess(Node):
                     self._reject_cmd(key, "not for the current tick")
                     return
                 self._cmds[msg.agent] = msg
+                self._cond.notify_all()  # only lockstep's tick waits for commands
             else:
                 if msg.tick < self.tick - self._stale_ticks:
                     # computed from a pose long gone (an agent resuming from a stall works through its backlog)
@@ -124,7 +127,6 @@ class WorldProcess(Node):
                     self.counters["commands out of order"] += 1
                     return
                 self._latest[msg.agent] = (msg, time.monotonic())
-            self._cond.notify_all()
 
     def _reject_cmd(self, key: str, reason: str) -> None:
         self.channels["cmds" if "/hosted/" in key else "cmd"].rejected[(key, reason)] += 1
@@ -173,9 +175,10 @@ class WorldProcess(Node):
             pub.put(self.channels["poses"].encode(
                 PoseBatch(v=SCHEMA_VERSION, tick=self.tick, t_s=t_s, agents=tuple(ids), g=flat(self.g[ids])), key=key))
         enc = self.channels["pose"].encode
+        g = self.g.reshape(self.n, -1).tolist() if single else []  # one conversion for every pose
         for k in sorted(single):
-            self._pose_pubs[k].put(enc(Pose(v=SCHEMA_VERSION, agent=k, tick=self.tick, t_s=t_s, g=flat(self.g[k])),
-                                       key=self.keys.pose(k)))
+            self._pose_pubs[k].put(enc(Pose(v=SCHEMA_VERSION, agent=k, tick=self.tick, t_s=t_s, g=tuple(g[k])),
+                                       key=self._pose_keys[k]))
 
     def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
         n = self.n
@@ -186,7 +189,8 @@ class WorldProcess(Node):
         g_next = integrate(self.group, self.g, xi, dt_s=self.scenario.dt_s)
         # An agent that is gone does not move: its row keeps its last pose.
         dead = [k for k in range(n) if k not in alive]
-        g_next[dead] = self.g[dead]
+        if dead:
+            g_next[dead] = self.g[dead]
         self.g = g_next
         self.tick += 1
         self._maybe_checkpoint(alive)

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
 
-from swarm._lie import SE2, SE3, LieGroup
+from swarm._lie import SE2, SE3, LieGroup, cross, rotate, rotate_t
 
 __all__ = [
     "LAWS",
@@ -84,9 +85,19 @@ class Actuation:
     def n_inputs(self) -> int:
         return self.B.shape[1]
 
+    @cached_property
+    def _BBt(self) -> np.ndarray:
+        return self.B @ self.B.T
+
     def project(self, x: np.ndarray) -> np.ndarray:
-        """Π_C(x) = a + BBᵀ(x − a): the nearest velocity the agent can apply."""
-        return self.a + (x - self.a) @ self.B @ self.B.T
+        """Π_C(x) = a + BBᵀ(x − a): the nearest velocity the agent can apply (x itself under full actuation)."""
+        if self.is_full:
+            return np.array(x, dtype=float)
+        return self.a + (x - self.a) @ self._BBt
+
+    def onto_inputs(self, x: np.ndarray) -> np.ndarray:
+        """BBᵀ x: the part of x along the directions the agent actuates."""
+        return np.array(x, dtype=float) if self.is_full else x @ self._BBt
 
     def inputs(self, xi: np.ndarray) -> np.ndarray:
         """u with ξ = a + B u (for ξ ∈ C)."""
@@ -114,24 +125,23 @@ class Neighbourhood:
     """The messages that reached the agents being computed, one row per directed edge j ⇝ k.
 
     `dst[e]` indexes the receiving agent among the N being computed; `lam[e]` = λ_jk = g_k⁻¹ g_j;
-    `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (1 for a delivered message).
+    `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (None: 1 for every edge, each a delivered
+    message).
     """
 
     n_agents: int
     dst: np.ndarray
     lam: np.ndarray
     aux: np.ndarray
-    weight: np.ndarray = field(default=None)  # type: ignore[assignment]
+    weight: np.ndarray | None = None
     # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
     _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
     # segment_sum's flattened index per number of components: a law sums over the same edges more than once.
     _flat_index: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.weight is None:
-            object.__setattr__(self, "weight", np.ones(len(self.dst)))
-            object.__setattr__(self, "_unit_weight", True)
-        else:
+        # an agent builds one of these every tick: nothing is allocated for the common all-ones weights
+        if self.weight is not None:
             object.__setattr__(self, "_unit_weight", bool(np.all(self.weight == 1.0)))
 
     @classmethod
@@ -140,21 +150,28 @@ class Neighbourhood:
         return cls(n_agents, np.zeros(0, dtype=np.intp), np.zeros((0, d, d)), np.zeros((0, aux_dim)))
 
     def own(self, x: np.ndarray) -> np.ndarray:
-        """x[dst]: each edge's receiving agent's own row (np.take: ~4× faster than fancy indexing on rows)."""
-        return np.take(x, self.dst, axis=0)
+        """x[dst]: each edge's receiving agent's own row (take: ~4× faster than fancy indexing on rows)."""
+        return np.asarray(x).take(self.dst, axis=0)
 
     def degree(self) -> np.ndarray:
-        return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents)
+        return np.bincount(self.dst, weights=self.weight, minlength=self.n_agents).astype(float, copy=False)
 
     def sum(self, per_edge: np.ndarray) -> np.ndarray:
         """Σ_j a_kj x_jk for every receiving agent k."""
         per_edge = np.asarray(per_edge, dtype=float)
         if not self._unit_weight:
             per_edge = per_edge * self.weight.reshape(-1, *([1] * (per_edge.ndim - 1)))
+        if self.n_agents == 1 and len(per_edge) <= _REDUCE_MAX_EDGES:
+            # one receiving agent (an agent process): a plain reduction over the edges, in increasing e as well
+            return np.add.reduce(per_edge, axis=0, keepdims=True)
         n_comp = math.prod(per_edge.shape[1:])
         if n_comp not in self._flat_index:
             self._flat_index[n_comp] = _flat_index(np.asarray(self.dst, dtype=np.intp), n_comp)
         return _segment_sum(per_edge, self._flat_index[n_comp], self.n_agents)
+
+
+# Up to this many terms numpy reduces strictly in order (pairwise summation starts at 8 along a contiguous axis).
+_REDUCE_MAX_EDGES = 7
 
 
 def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
@@ -186,11 +203,11 @@ def _segment_sum(values: np.ndarray, flat_index: np.ndarray, n: int) -> np.ndarr
 
 
 def _vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", R, x)
+    return rotate(R, x)
 
 
 def _vec_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ji,...j->...i", R, x)
+    return rotate_t(R, x)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -253,6 +270,9 @@ class Law:
     # -- shared ---------------------------------------------------------------------------------
     def step(self, aux: np.ndarray, nb: Neighbourhood, *, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """One tick: the applied left velocity ξ_k and the next auxiliary state (module docstring)."""
+        if type(self).transport is Law.transport:  # a body-frame aux: the increment h would not be used
+            xi = self.control(aux, nb)
+            return xi, aux + (dt_s * self.gains.k_c) * self.consensus(aux, nb)
         xi, nxt, _ = self.step_with_increment(aux, nb, dt_s=dt_s)
         return xi, nxt
 
@@ -395,9 +415,8 @@ class TCBiInvariant(Law):
     def control(self, aux, nb):
         sigma = nb.sum(nb.own(aux) - self.group.Ad_apply(nb.lam, nb.aux))
         q = self.gains.k_p * self.group.coad(aux, sigma)  # + sign, opposite to Theorem 1 (SPEC.md E14)
-        B = self.actuation.B
         # η ∈ C is invariant under (4B:cons); projecting η as well keeps ξ ∈ C against round-off.
-        return self.actuation.project(aux) + q @ B @ B.T
+        return self.actuation.project(aux) + self.actuation.onto_inputs(q)
 
     def consensus(self, aux, nb):
         return self._cons_plain(aux, nb)
@@ -489,7 +508,7 @@ class SE3SteeringHelical(LICUnderactuated):
 
     def eta_left(self, aux):
         al, be, ga = aux[..., 0:3], aux[..., 3:6], aux[..., 6:9]
-        return np.concatenate([ga + np.cross(be, al), al], axis=-1)
+        return np.concatenate([ga + cross(be, al), al], axis=-1)
 
     def consensus(self, aux, nb):
         R, p = nb.lam[:, :3, :3], nb.lam[:, :3, 3]
