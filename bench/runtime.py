@@ -179,7 +179,7 @@ def _kill_all(proc: subprocess.Popen, run_id: str) -> None:
 
 
 def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_processes: int,
-            startup_timeout_s: float, duration_s: float) -> _Launch:
+            startup_timeout_s: float, duration_s: float, grace_s: float = 120.0) -> _Launch:
     """Run `cmd` (its command line must name `run_id`) and sample the CPU of the run's processes."""
     cpu0 = _children_cpu_s()
     t_launch = time.monotonic()
@@ -214,7 +214,7 @@ def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_proc
         roles = _processes_of(run_id)  # every process is up and ready once the run has started
         if len(roles) != n_processes:
             lines.append(f"[bench] found {len(roles)} processes of {run_id}, expected {n_processes}")
-        give_up = time.monotonic() + 3 * duration_s + 120.0
+        give_up = time.monotonic() + 3 * duration_s + grace_s
         while True:
             t = time.monotonic()
             cpu = {pid: c for pid in roles if (c := _cpu_s(pid)) is not None}
@@ -224,7 +224,7 @@ def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_proc
                 break
             except subprocess.TimeoutExpired:
                 if time.monotonic() > give_up:
-                    raise RuntimeError(f"{run_id}: still running after {3 * duration_s + 120:g} s") from None
+                    raise RuntimeError(f"{run_id}: still running after {3 * duration_s + grace_s:g} s") from None
         t_end = time.monotonic()
         reader.join(10.0)
         completed = True
@@ -339,14 +339,14 @@ def _measure(launch: _Launch, run_s: float) -> tuple[dict[str, list[float]], flo
 
 
 def _run_lieswarm(sc: Scenario, tmp: Path, tag: str, *, extra: tuple[str, ...] = (),
-                  n_processes: int | None = None) -> _Result:
+                  n_processes: int | None = None, grace_s: float = 120.0) -> _Result:
     run_id, d, path = _new_run(tmp, tag, sc)
     out = d / "run"
     cmd = [sys.executable, "-m", "coordinator.cli", "run", str(path), "--out", str(out), "--clock", "realtime",
            "--run-id", run_id, *extra]
     n_processes = sc.n_agents + 2 if n_processes is None else n_processes
     launch = _launch(cmd, run_id=run_id, tmp=tmp, start_marker="coordinator: start:", n_processes=n_processes,
-                     startup_timeout_s=sc.runtime.startup_timeout_s, duration_s=sc.duration_s)
+                     startup_timeout_s=sc.runtime.startup_timeout_s, duration_s=sc.duration_s, grace_s=grace_s)
     if launch.leftovers:
         raise RuntimeError(f"{run_id}: processes left behind after the run: {launch.leftovers}")
     try:
