@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 N_AGENTS = 20
 RATE_HZ = float(os.environ.get("SOAK_RATE_HZ", "20"))
 SAMPLE_S = 2.0  # the memory probe's period
+DETAIL = ROOT / "bench" / "results" / "soak-detail.json"
 FLAT_MB_PER_MIN = 0.5  # flat: over a 10-minute run, less than 5 MB on a process of 60–250 MB
 SEC_MEMORY = ("resident memory (MB; agents: mean over processes, slope: the steepest; peak: after the last tick, "
               "while the coordinator writes trajectory.npz and reconciles the recording)")
@@ -140,6 +141,11 @@ def run(quick: bool) -> list[dict]:
     t_start = started[0] if started else 0.0
     done = [e["wall_s"] for e in summary.get("events", []) if e["source"] == "world" and e["kind"] == "done"]
     t_ticks_end = t_start + (done[0] if done else duration_s)
+    # the raw series and the run's summary next to the table, to look into a figure afterwards
+    detail = {"t_start_s": t_start, "t_warm_s": t_start + warm_s, "t_last_tick_s": t_ticks_end,
+              "rss_kb": {f"{roles[p]} {p}": s for p, s in samples.items()}, "summary": summary, "check": check}
+    DETAIL.parent.mkdir(exist_ok=True)
+    DETAIL.write_text(json.dumps(detail, default=str))
     rows = _memory_rows(samples, roles, t_start + warm_s, t_ticks_end)
     rows += _message_rows(summary)
     rows.append(_run_row(summary, check, duration_s))
@@ -206,6 +212,7 @@ def _run_row(summary: dict, check: dict | None, duration_s: float) -> dict:
             "world deadline misses %": 100.0 * world.get("deadline misses", 0) / ticks,
             "agent deadline misses %": 100.0 * sum(a.get("deadline misses", 0) for a in agents)
             / max(1, ticks * len(agents)),
+            "counters missing": len(summary.get("counters_missing", [])),
             "coordinated": conv.get("coordinated"), "t_coordinated s": conv.get("t_coordinated_s"),
             "recording MB": (summary.get("recorder") or {}).get("bytes", 0) / 1e6,
             "recording readable": None if check is None else check["exit"] in (0, 1) and "ticks" in check,

@@ -41,6 +41,8 @@ class Outbox:
         self.counts: Counter[str] = Counter()  # "<slot> sent", "<slot> superseded", "<slot> failed", ...
         self.put_s_max = 0.0  # the longest single put: how long a congested link held the thread
         self._put_since: float | None = None
+        self._in_flight: str | None = None
+        self._abandoned = False
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
@@ -75,23 +77,33 @@ class Outbox:
                 seq = self.seq[slot]
                 self.seq[slot] = seq + 1
                 self._put_since = t0 = time.monotonic()
+                self._in_flight = slot
             try:
                 self._pubs[slot].put(build(seq))
                 outcome = "sent"
             except Exception:  # the session is closing under us; the message never left, and is counted so
                 outcome = "failed"
             with self._cond:
-                self._put_since = None
+                self._put_since = self._in_flight = None
                 self.put_s_max = max(self.put_s_max, time.monotonic() - t0)
+                if self._abandoned:  # close() gave up waiting and counted it as in flight
+                    return
                 self.counts[f"{slot} {outcome}"] += 1
 
-    def close(self, timeout_s: float = 6.0) -> None:
+    def close(self, timeout_s: float = 1.0) -> None:
         """Stop the thread; what was offered and not put yet is counted as unsent. A put under way is waited for up
-        to `timeout_s` (zenoh gives up on a blocked link after 5 s)."""
+        to `timeout_s`, then counted as in flight (its thread is a daemon: it ends when the put does, or with the
+        session)."""
         with self._cond:
+            if self._closed:
+                return
             self._closed = True
             for slot in self._pending:
                 self.counts[f"{slot} unsent at stop"] += 1
             self._pending.clear()
             self._cond.notify_all()
         self._thread.join(timeout=timeout_s)
+        with self._cond:
+            if self._thread.is_alive() and self._in_flight is not None:
+                self.counts[f"{self._in_flight} in flight at stop"] += 1
+                self._abandoned = True

@@ -192,4 +192,5 @@ def test_a_stopped_subscriber_does_not_stall_the_offering_loop_and_loses_nothing
     # the loop was never held by it: every offer returned in a small fraction of the time the put was blocked
     assert max(offer_s) < 0.25 * blocked_s, (max(offer_s), blocked_s)
     assert got["seqs"] == list(range(c["data sent"])), "a message that was put did not arrive"
-    assert offered == c["data sent"] + c["data superseded"] + c["data unsent at stop"] + c["data failed"]
+    assert offered == (c["data sent"] + c["data superseded"] + c["data unsent at stop"] + c["data failed"]
+                       + c["data in flight at stop"])
