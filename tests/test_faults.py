@@ -51,7 +51,8 @@ class _Ticks:
 
 
 def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=5.0, seed=SEED)
+    # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
     proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test")
     lines = _Lines(proc)
     ticks = None
@@ -91,7 +92,8 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
 
 
 def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=5.0, seed=SEED)
+    # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
     proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test-2")
     lines = _Lines(proc)
     try:
