@@ -73,6 +73,7 @@ _MAX_UP_ARROWS = 600  # more links than this per tick: draw only the lossy and f
 _LOG10_FLOOR = -16.0
 _GHOST_JOIN_S = 15.0
 _REWRITE_ROWS = 512
+_GHOST_PAUSE_S = 0.005
 
 _UP, _LOSSY, _FAILED = (70, 200, 110, 200), (255, 170, 0, 230), (235, 50, 50, 255)
 _TAB10 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
@@ -881,6 +882,25 @@ def log_trajectory(traj: Trajectory, sc: Scenario, path: str | Path, *, source: 
     return path
 
 
+def _poses_of(npz: Path, dt_s: float, *, batch: int):
+    """(ticks, g) of a saved Trajectory, `batch` rows at a time, decompressed as they are read (never all of g)."""
+    import zipfile
+
+    with np.load(npz, allow_pickle=False) as z:
+        ticks = np.rint(np.asarray(z["t"], dtype=float) / dt_s).astype(np.int64)
+    with zipfile.ZipFile(npz) as zf, zf.open("g.npy") as f:
+        version = np.lib.format.read_magic(f)
+        shape, fortran, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                 else np.lib.format.read_array_header_2_0(f))
+        if fortran or len(shape) != 4 or shape[0] != len(ticks):
+            raise ValueError(f"{npz}: g is not a (T, N, d, d) C-ordered array")
+        row = int(np.prod(shape[1:]))
+        for s in range(0, shape[0], batch):
+            rows = min(batch, shape[0] - s)
+            buf = f.read(rows * row * dtype.itemsize)
+            yield ticks[s:s + rows], np.frombuffer(buf, dtype=dtype).reshape(rows, *shape[1:])
+
+
 def _digest(*arrays: np.ndarray) -> int:
     h = hashlib.blake2b(digest_size=8)
     for a in arrays:
@@ -1190,10 +1210,17 @@ class Recorder:
                 self._ghost_proc.wait()
                 if self._closing.is_set() or not (Path(tmp) / "trajectory.npz").exists():
                     return
-                traj = Trajectory.load(Path(tmp) / "trajectory.npz")
-            ghost = RunLogger(self.rec, self.sc, prefix="/ghost", ghost=True)
-            ghost.log_static()
-            ghost.log_trajectory(traj)
+                ghost = RunLogger(self.rec, self.sc, prefix="/ghost", ghost=True)
+                ghost.log_static()
+                # The ghost draws poses only: read them a batch at a time, and let the zenoh callbacks run between
+                # batches. Loading the whole trajectory and logging it in one go held ~40 MB for a 10-minute run and
+                # starved the callbacks into a backlog, and the heap kept the high-water mark of both (+25 MB RSS).
+                for ticks, g in _poses_of(Path(tmp) / "trajectory.npz", self.sc.dt_s, batch=256):
+                    if self._closing.is_set():
+                        return
+                    empty = np.zeros((len(ticks), 0))
+                    ghost.log_batch(TickBatch(ticks, g, empty, empty, empty, empty))
+                    time.sleep(_GHOST_PAUSE_S)
             self.ghost_wall_s = time.monotonic() - t0
         except Exception as exc:
             self.echo(f"recorder: ghost (reference run) not recorded: {type(exc).__name__}: {exc}")

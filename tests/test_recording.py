@@ -121,6 +121,18 @@ def test_errors_logged_converge_for_a_coordinated_run_and_not_for_a_partitioned_
     assert err_p["E_LIC"][-1] == pytest.approx(np.log10(final["E_LIC"]), abs=1e-9)
 
 
+def test_the_ghost_is_the_reference_run_every_tick(faulted):
+    """The ghost is read back from the reference's trajectory.npz a batch at a time: every tick, every pose."""
+    from sim_world._reference import run_reference
+
+    sc, out, _ = faulted
+    ref = run_reference(sc)
+    ticks, rows = _rows(out / "recording.rrd", "/ghost/world/agents", "Points3D:positions")
+    np.testing.assert_array_equal(ticks, np.arange(sc.n_steps))
+    pos = np.asarray(rows, dtype=float).reshape(sc.n_steps, sc.n_agents, 3)
+    np.testing.assert_allclose(pos[..., :2], ref.g[..., :2, 2], atol=1e-5)  # positions are logged as float32
+
+
 def test_scripted_fault_appears_at_its_time_and_in_the_link_states(faulted):
     sc, out, _ = faulted
     path = out / "recording.rrd"
