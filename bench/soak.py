@@ -7,9 +7,12 @@ not coordinate in 10 minutes), and a soak measures what a run costs over time, n
 `SOAK_RATE_HZ` in the environment overrides it.
 
 Memory is sampled every 2 s per process from /proc. Warm-up ends a minute into the run (a quarter of a quick
-one); the slope is the least-squares fit of RSS from there to the world's last tick. What the coordinator does
-after that (trajectory.npz, the convergence report, reconciling the recording) scales with the run by the
-trajectory contract, and is reported as its own peak.
+one). The ghost — the reference run of the same scenario, computed by a child process at start — is logged into
+the recording once, when it is done: a step in the coordinator's memory, shown on its own; the slope is the
+least-squares fit of RSS from the later of warm-up and that step to the world's last tick. What the coordinator
+does after the last tick (trajectory.npz, the convergence report, reconciling the recording) scales with the run
+by the trajectory contract, and is reported as its own peak. The series and the run's summary.json are kept in
+bench/results/soak-detail.json; `rows_of(json.load(...))` renders the tables again from them.
 """
 
 from __future__ import annotations
@@ -35,10 +38,12 @@ ROOT = Path(__file__).resolve().parent.parent
 N_AGENTS = 20
 RATE_HZ = float(os.environ.get("SOAK_RATE_HZ", "20"))
 SAMPLE_S = 2.0  # the memory probe's period
+GHOST_SETTLE_S = 15.0  # from the ghost process's exit until its poses are in the recording
 DETAIL = ROOT / "bench" / "results" / "soak-detail.json"
 FLAT_MB_PER_MIN = 0.5  # flat: over a 10-minute run, less than 5 MB on a process of 60–250 MB
-SEC_MEMORY = ("resident memory (MB; agents: mean over processes, slope: the steepest; peak: after the last tick, "
-              "while the coordinator writes trajectory.npz and reconciles the recording)")
+SEC_MEMORY = ("resident memory (MB; agents: mean over processes; slope: the steepest process, fitted from warm-up "
+              "or the ghost's step, whichever is later, to the last tick; peak: after the last tick, while the "
+              "coordinator writes trajectory.npz and reconciles the recording — for the ghost, its own)")
 
 
 def _rss_kb(pid: int) -> int | None:
@@ -140,45 +145,62 @@ def run(quick: bool) -> list[dict]:
                 check = {"exit": res.returncode}
     t_start = started[0] if started else 0.0
     done = [e["wall_s"] for e in summary.get("events", []) if e["source"] == "world" and e["kind"] == "done"]
-    t_ticks_end = t_start + (done[0] if done else duration_s)
     # the raw series and the run's summary next to the table, to look into a figure afterwards
-    detail = {"t_start_s": t_start, "t_warm_s": t_start + warm_s, "t_last_tick_s": t_ticks_end,
+    detail = {"duration_s": duration_s, "rate_hz": RATE_HZ, "t_start_s": t_start, "t_warm_s": t_start + warm_s,
+              "t_last_tick_s": t_start + (done[0] if done else duration_s),
               "rss_kb": {f"{roles[p]} {p}": s for p, s in samples.items()}, "summary": summary, "check": check}
     DETAIL.parent.mkdir(exist_ok=True)
     DETAIL.write_text(json.dumps(detail, default=str))
-    rows = _memory_rows(samples, roles, t_start + warm_s, t_ticks_end)
+    return rows_of(detail)
+
+
+def rows_of(detail: dict) -> list[dict]:
+    """The tables, from a run's detail (`bench/results/soak-detail.json` can be rendered again with this)."""
+    series = {k: [(float(t), int(kb)) for t, kb in v] for k, v in detail["rss_kb"].items()}
+    ghost = [v for k, v in series.items() if k.startswith("ghost reference")]
+    # The ghost (the reference run of the same scenario, computed by a child at start) is logged into the recording
+    # once, when it is done: a step in the coordinator's memory, not a growth. The slope is fitted after it.
+    t_ghost = max(v[-1][0] for v in ghost) + GHOST_SETTLE_S if ghost else None
+    t_flat = max(detail["t_warm_s"], t_ghost) if t_ghost is not None else detail["t_warm_s"]
+    # the coordinator turns to trajectory.npz a moment before the world's done event is heard
+    t_end = detail["t_last_tick_s"] - 2 * SAMPLE_S
+    summary = detail["summary"]
+    rows = _memory_rows(series, detail["t_warm_s"], t_ghost, t_flat, t_end)
     rows += _message_rows(summary)
-    rows.append(_run_row(summary, check, duration_s))
+    rows.append(_run_row(summary, detail["check"], detail["duration_s"], detail.get("rate_hz", RATE_HZ)))
     return rows
 
 
-def _memory_rows(samples, roles, t_warm: float, t_end: float) -> list[dict]:
+def _at(s: list[tuple[float, int]], t: float) -> float:
+    """MB at the first sample from time t on (the last one if none)."""
+    return next((kb for ts, kb in s if ts >= t), s[-1][1]) / 1024
+
+
+def _memory_rows(series, t_warm: float, t_ghost: float | None, t_flat: float, t_end: float) -> list[dict]:
     rows = []
     for role in ("coordinator", "world", "agent", "ghost reference"):
-        pids = [p for p, r in roles.items() if r == role]
-        if not pids:
+        mine = [v for k, v in series.items() if k.rsplit(" ", 1)[0] == role]
+        if not mine:
             continue
         if role == "ghost reference":  # a computation of its own, not a process that runs with the run
-            rows.append({"section": SEC_MEMORY, "role": role, "processes": len(pids),
-                         "peak": max(kb for p in pids for _, kb in samples[p]) / 1024})
+            rows.append({"section": SEC_MEMORY, "role": role, "processes": len(mine),
+                         "peak": max(kb for v in mine for _, kb in v) / 1024})
             continue
-        warm, end, slopes, peaks_after = [], [], [], []
-        for p in pids:
-            during = [(t, kb) for t, kb in samples[p] if t_warm <= t <= t_end]
-            if not during:
-                during = samples[p]
-            warm.append(during[0][1] / 1024)
-            end.append(during[-1][1] / 1024)
-            s = _slope_mb_per_min(during)
-            if s is not None:
-                slopes.append(s)
-            after = [kb for t, kb in samples[p] if t > t_end]
-            if after:
-                peaks_after.append(max(after) / 1024)
-        rows.append({"section": SEC_MEMORY, "role": role, "processes": len(pids), "at warm-up": float(np.mean(warm)),
-                     "at the last tick": float(np.mean(end)), "slope MB/min": max(slopes, key=abs) if slopes else None,
-                     "peak": max(peaks_after) if peaks_after else None})
+        slopes = [x for x in (_slope_mb_per_min([(t, kb) for t, kb in v if t_flat <= t <= t_end]) for v in mine)
+                  if x is not None]
+        after = [kb / 1024 for v in mine for t, kb in v if t > t_end + 2 * SAMPLE_S]
+        rows.append({"section": SEC_MEMORY, "role": role, "processes": len(mine),
+                     "at warm-up": float(np.mean([_at(v, t_warm) for v in mine])),
+                     "after the ghost": float(np.mean([_at(v, t_ghost) for v in mine])) if t_ghost else None,
+                     "near the last tick": float(np.mean([_last_before(v, t_end) for v in mine])),
+                     "slope MB/min": max(slopes, key=abs) if slopes else None,
+                     "fitted over s": round(t_end - t_flat), "peak": max(after) if after else None})
     return rows
+
+
+def _last_before(s: list[tuple[float, int]], t: float) -> float:
+    before = [kb for ts, kb in s if ts <= t]
+    return (before[-1] if before else s[-1][1]) / 1024
 
 
 def _message_rows(summary: dict) -> list[dict]:
@@ -202,12 +224,12 @@ def _message_rows(summary: dict) -> list[dict]:
     ]
 
 
-def _run_row(summary: dict, check: dict | None, duration_s: float) -> dict:
+def _run_row(summary: dict, check: dict | None, duration_s: float, rate_hz: float) -> dict:
     world = summary.get("counters", {}).get("world", {})
     agents = [c for src, c in summary.get("counters", {}).items() if src.startswith("agent/")]
     ticks = summary.get("n_steps") or 1
     conv = summary.get("convergence") or {}
-    return {"section": "run and recording", "duration s": duration_s, "rate Hz": RATE_HZ,
+    return {"section": "run and recording", "duration s": duration_s, "rate Hz": rate_hz,
             "ticks": f"{summary['ticks']}/{summary['n_steps']}",
             "world deadline misses %": 100.0 * world.get("deadline misses", 0) / ticks,
             "agent deadline misses %": 100.0 * sum(a.get("deadline misses", 0) for a in agents)
@@ -225,9 +247,9 @@ def summary(rows: list[dict]) -> list[str]:
     for r in rows:
         if r.get("slope MB/min") is not None:
             flat = abs(r["slope MB/min"]) < FLAT_MB_PER_MIN
-            out.append(f"{r['role']}: {'flat' if flat else 'NOT flat'} ({r['slope MB/min']:+.2f} MB/min, "
-                       f"{r['at warm-up']:.0f} → {r['at the last tick']:.0f} MB; target |slope| < "
-                       f"{FLAT_MB_PER_MIN:g} MB/min)")
+            out.append(f"{r['role']}: {'flat' if flat else 'NOT flat'} ({r['slope MB/min']:+.2f} MB/min over "
+                       f"{r['fitted over s']} s, {r['at warm-up']:.0f} → {r['near the last tick']:.0f} MB; target "
+                       f"|slope| < {FLAT_MB_PER_MIN:g} MB/min)")
     states = next((r for r in rows if r.get("what") == "states"), None)
     if states:
         z = states["lost by zenoh (sequence gaps)"]
