@@ -1213,8 +1213,8 @@ class Recorder:
                 ghost = RunLogger(self.rec, self.sc, prefix="/ghost", ghost=True)
                 ghost.log_static()
                 # The ghost draws poses only: read them a batch at a time, and let the zenoh callbacks run between
-                # batches. Loading the whole trajectory and logging it in one go held ~40 MB for a 10-minute run and
-                # starved the callbacks into a backlog, and the heap kept the high-water mark of both (+25 MB RSS).
+                # batches. Loading a 10-minute run's trajectory whole took +38 MB at once, streamed +22 MB (measured
+                # in isolation); in a live soak the coordinator still steps up ~28 MB around the ghost, once.
                 for ticks, g in _poses_of(Path(tmp) / "trajectory.npz", self.sc.dt_s, batch=256):
                     if self._closing.is_set():
                         return
