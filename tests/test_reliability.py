@@ -133,6 +133,7 @@ def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
         os.kill(pid, signal.SIGSTOP)
         t_stop = ticks.tick
         ticks.wait(t_stop + 200)  # two seconds of the world's clock
+        t_cont = ticks.tick  # the test's view of the world's ticks can only lag: t_cont is no later than SIGCONT
         os.kill(pid, signal.SIGCONT)
         assert proc.wait(timeout=60) == 0, lines.text()
     finally:
@@ -154,10 +155,12 @@ def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
     a, b = int(starts[i]), int(ends[i])
     print(f"SIGSTOP seen from tick ≈ {t_stop}; agent 1 silent over ticks {a}..{b}")
     assert b - a >= 150
-    # once its last state was older than neighbour_timeout_s (0.25 s), nobody used it. The last two ticks are the
-    # resumption edge: after SIGCONT agent 1's first fresh state can reach its neighbours for a tick whose own
-    # command arrived too late for the world to record (seen in CI: neighbours used it at tick b - 1).
-    assert tr.adjacency[a + 60 : b - 2, [0, 2, 3], 1].sum() == 0
+    # once its last state was older than neighbour_timeout_s (0.25 s), nobody used it while it was stopped. After
+    # SIGCONT agent 1 works through its backlogs (poses, neighbour states) in separate callback threads: for a few
+    # ticks its fresh states can reach its neighbours before a command of its own using a neighbour is recorded —
+    # seen from b - 9 on a saturated host. Those ticks are the resumption, not the stop: only ticks before SIGCONT
+    # are judged.
+    assert tr.adjacency[a + 60 : min(b - 2, t_cont), [0, 2, 3], 1].sum() == 0
     assert summary["convergence"]["coordinated"]
 
 
