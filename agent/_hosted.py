@@ -568,12 +568,7 @@ class HostedAgents(Node):
         """Realtime: what the outbox put, superseded, or had not put yet, into the host's counters."""
         if self._outbox is None:
             return
-        self._outbox.close()
-        names = {"state": "state batches", "cmd": "command batches"}
-        for key, n in self._outbox.counts.items():
-            slot, _, what = key.partition(" ")
-            self.counters[f"{names[slot]} {what}"] = n
-        self.counters["longest put (ms)"] = round(1e3 * self._outbox.put_s_max, 1)
+        self._outbox.close_into(self.counters, names={"state": "state batches", "cmd": "command batches"})
         self._outbox = None
 
     def report_counters(self, extra: dict | None = None) -> None:

@@ -428,12 +428,7 @@ class AgentProcess(Node):
         """Realtime: what the outbox put, superseded, or had not put yet when the run stopped, into the counters."""
         if self._outbox is None:
             return
-        self._outbox.close()
-        names = {"state": "states", "cmd": "commands"}
-        for key, n in self._outbox.counts.items():
-            slot, _, what = key.partition(" ")
-            self.counters[f"{names[slot]} {what}"] = n
-        self.counters["longest put (ms)"] = round(1e3 * self._outbox.put_s_max, 1)
+        self._outbox.close_into(self.counters, names={"state": "states", "cmd": "commands"})
 
     def close(self) -> None:
         self._close_outbox()

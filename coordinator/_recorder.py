@@ -166,13 +166,6 @@ def _nominal_schedule(schedule):
     return schedule
 
 
-def _edge_matrix(edges: np.ndarray, n: int) -> np.ndarray:
-    a = np.zeros((n, n), dtype=bool)
-    if len(edges):
-        a[edges[:, 1], edges[:, 0]] = True
-    return a
-
-
 def _roots_of(window_on: np.ndarray, dead: np.ndarray) -> np.ndarray:
     """(W, N, N) window edges → (W, N) roots, a dead agent neither blocking nor being a root."""
     e = window_on.copy()
@@ -291,7 +284,6 @@ class RunLogger:
         self._ratio_hist = np.zeros((0, 2, len(self.links)), dtype=bool)
         self._ratio_last = np.ones(len(self.links))
         self._lat_last = np.full(self.n, np.nan)
-        self._matrices: dict[bytes, np.ndarray] = {}
         self._batch_ticks: np.ndarray | None = None
         self._batch_times: list = []
         self.error_names: list[str] = [] if ghost else self._error_names()
@@ -563,32 +555,10 @@ class RunLogger:
         self.live_faults.expire(step)
         return self.live_faults
 
-    def link_states(self, b: TickBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per tick (B, N, N) masks [k, j]: nominal (the schedule without faults), up (delivered), lossy
-        (scheduled, not faulted, not delivered), failed (nominal but down: a fault, a Markov outage, a death)."""
-        B, n = len(b), self.n
-        nominal = np.zeros((B, n, n), dtype=bool)
-        sched = np.zeros((B, n, n), dtype=bool)
-        for i, t in enumerate(b.ticks.tolist()):
-            nominal[i] = self._matrix(self.nominal.edges_at(t, dt_s=self.dt))
-            e = self.schedule.edges_at(t, dt_s=self.dt)
-            faults = self._faults_at(t)
-            if len(e) and (faults.failed or faults.partition is not None or faults.killed):
-                e = e[faults.mask(e)]
-            sched[i] = self._matrix(e)
-        alive = np.asarray(b.alive, dtype=bool)
-        both = alive[:, :, None] & alive[:, None, :]
-        up = np.asarray(b.adjacency, dtype=bool) & ~np.eye(n, dtype=bool)
-        sched &= both
-        failed = nominal & ~sched & ~up
-        lossy = sched & ~up
-        if self.sc.graph.kind == "range":  # out of range is the graph itself, not a lossy link
-            lossy[:] = False
-        return nominal, up, lossy, failed
-
     def edge_states(self, b: TickBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """`link_states` on the schedule's links only, (B, E) over `self.links`: a large swarm has few links
-        next to N·N (a ring of a thousand: 2,000 against a million)."""
+        """Per tick (B, E) masks over the schedule's links `self.links`: nominal (the schedule without faults), up
+        (delivered), lossy (scheduled, not faulted, not delivered), failed (nominal but down: a fault, a Markov
+        outage, a death). Links, not an N×N matrix: a ring of a thousand has 2,000 of them against a million."""
         B, E = len(b), len(self.links)
         lj, lk = self._link_j, self._link_k
         nominal = np.zeros((B, E), dtype=bool)
@@ -605,7 +575,7 @@ class RunLogger:
         sched &= alive[:, lj] & alive[:, lk]
         failed = nominal & ~sched & ~up
         lossy = sched & ~up
-        if self.sc.graph.kind == "range":
+        if self.sc.graph.kind == "range":  # out of range is the graph itself, not a lossy link
             lossy[:] = False
         return nominal, up, lossy, failed
 
@@ -620,14 +590,6 @@ class RunLogger:
                 at = np.minimum(np.searchsorted(self._link_keys, want), len(self.links) - 1)
                 m[at[self._link_keys[at] == want]] = True
             self._masks[key] = m
-        return m
-
-    def _matrix(self, edges: np.ndarray) -> np.ndarray:
-        # schedules hand out a handful of distinct edge sets: convert each once
-        key = np.asarray(edges, dtype=np.intp).tobytes()
-        m = self._matrices.get(key)
-        if m is None:
-            m = self._matrices[key] = _edge_matrix(np.asarray(edges, dtype=np.intp).reshape(-1, 2), self.n)
         return m
 
     def _log_links(self, b: TickBatch) -> None:

@@ -116,6 +116,18 @@ def _child_signals(node) -> None:
     signal.signal(signal.SIGINT, stop)
 
 
+def _serve(node, *, command: str, input_errors: tuple[type[Exception], ...] = ()) -> int:
+    """Run one child node to its end: 3 if it stalled (a lockstep timeout), 2 for bad input found while running."""
+    with node:
+        _child_signals(node)
+        try:
+            node.run()
+        except input_errors as exc:
+            print(f"swarm {command}: {exc}", file=sys.stderr)
+            return 2
+        return 3 if node.counters["stalls"] else 0
+
+
 def _cmd_world(args: argparse.Namespace) -> int:
     from sim_world._process import WorldProcess
     from swarm.scenario import load_scenario
@@ -129,10 +141,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"swarm world: {exc}", file=sys.stderr)
         return 2
-    with world:
-        _child_signals(world)
-        world.run()
-        return 3 if world.counters["stalls"] else 0
+    return _serve(world, command="world")
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
@@ -150,15 +159,10 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if not 0 <= args.id < sc.n_agents:
         print(f"swarm agent: --id {args.id}: the scenario has agents 0..{sc.n_agents - 1}", file=sys.stderr)
         return 2
-    with AgentProcess(sc, agent_id=args.id, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
-                      clock=args.clock or sc.runtime.clock, rejoin=args.rejoin) as agent:
-        _child_signals(agent)
-        try:
-            agent.run()
-        except ValueError as exc:
-            print(f"swarm agent: {exc}", file=sys.stderr)
-            return 2
-        return 3 if agent.counters["stalls"] else 0
+    agent = AgentProcess(sc, agent_id=args.id, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
+                         clock=args.clock or sc.runtime.clock, rejoin=args.rejoin)
+    # a rejoining agent learns only while running whether the run can take it back
+    return _serve(agent, command="agent", input_errors=(ValueError,))
 
 
 def _cmd_hosted(args: argparse.Namespace, sc) -> int:
@@ -174,10 +178,7 @@ def _cmd_hosted(args: argparse.Namespace, sc) -> int:
     except ValueError as exc:
         print(f"swarm agent: {exc}", file=sys.stderr)
         return 2
-    with host:
-        _child_signals(host)
-        host.run()
-        return 3 if host.counters["stalls"] else 0
+    return _serve(host, command="agent")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

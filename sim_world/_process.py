@@ -62,7 +62,7 @@ class WorldProcess(Node):
         self._stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.schedule = build_schedule(sc)
         self._blocks: set[tuple[int, int]] = set()  # before the session: liveliness callbacks start with it
-        self._block_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+        self._block_pubs: dict[tuple[int, int], tuple[str, zenoh.Publisher]] = {}  # block → (key, publisher)
         super().__init__(sc, role="world", index=0, run_id=run_id, zenoh_options=zenoh_options)
         realtime = clock == "realtime"
         # Lockstep: a lost pose would stall the tick. Realtime: the next pose supersedes a dropped one.
@@ -166,12 +166,11 @@ class WorldProcess(Node):
             single -= set(ids)
             if not ids:
                 continue
-            pub = self._block_pubs.get((lo, hi))
-            if pub is None:
-                pub = self._block_pubs[(lo, hi)] = declare_publisher(
-                    self.session, self.keys.poses(format_block(lo, hi)), congestion=self._pose_congestion,
-                    express=self._express)
-            key = self.keys.poses(format_block(lo, hi))
+            if (lo, hi) not in self._block_pubs:
+                key = self.keys.poses(format_block(lo, hi))
+                self._block_pubs[(lo, hi)] = key, declare_publisher(
+                    self.session, key, congestion=self._pose_congestion, express=self._express)
+            key, pub = self._block_pubs[(lo, hi)]
             pub.put(self.channels["poses"].encode(
                 PoseBatch(v=SCHEMA_VERSION, tick=self.tick, t_s=t_s, agents=tuple(ids), g=flat(self.g[ids])), key=key))
         enc = self.channels["pose"].encode

@@ -107,3 +107,12 @@ class Outbox:
             if self._thread.is_alive() and self._in_flight is not None:
                 self.counts[f"{self._in_flight} in flight at stop"] += 1
                 self._abandoned = True
+
+    def close_into(self, counters: dict, *, names: dict[str, str]) -> None:
+        """Close, then report every count under the sender's own word for each slot (`names`: slot → "states", ...)
+        and the longest put, so a host's batches and an agent's messages read alike in summary.json."""
+        self.close()
+        for key, n in self.counts.items():
+            slot, _, what = key.partition(" ")
+            counters[f"{names[slot]} {what}"] = n
+        counters["longest put (ms)"] = round(1e3 * self.put_s_max, 1)

@@ -79,8 +79,11 @@ def test_slots_are_put_in_offer_order_and_unsent_messages_are_counted_at_close()
     box2.offer("state", _build("b"))
     blocked.gate.set()  # let the put under way finish; close stops the thread before it takes "b"
     box2.close()
-    box.close()
+    counters: dict = {}
+    box.close_into(counters, names={"state": "states", "cmd": "commands"})
     assert box2.counts["state sent"] + box2.counts["state unsent at stop"] + box2.counts["state superseded"] == 2
+    # what summary.json shows: the sender's own words per slot, and the longest put
+    assert counters["states sent"] == 1 and counters["commands sent"] == 1 and "longest put (ms)" in counters
 
 
 def test_a_slow_thread_still_serves_every_slot():
