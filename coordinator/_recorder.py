@@ -1,16 +1,19 @@
 """Rerun recording of a run: `runs/<run-id>/recording.rrd`, and optionally a live viewer.
 
 The recorder is a zenoh subscriber of its own on the coordinator's session (agents never log to Rerun). It
-hears world/tick (the truth of a tick, with the `used` sets of the commands the world applied), agent/*/state
-(aux, latency), events, live faults and liveliness, and logs, on a `sim_time` timeline (seconds) and a `tick`
-sequence:
+hears world/tick (the truth of a tick, with the `used` sets of the commands the world applied) and agent/*/state
+(aux, latency to the coordinator) through the collector's one subscription (`feed`), and subscribes itself to the
+events, live faults, liveliness and links/* (each agent's or host's per-in-link latency report, about once a
+second); it logs on a `sim_time` timeline (seconds) and a `tick` sequence:
 
 * `/world/...`: true poses with body axes (SE(2) in the plane z = 0; SO(3) as attitudes at fixed points on a
   circle), trails, each agent's estimate of the common motion, the links as arrows coloured up / lossy /
   failed; `/ghost/world/...` the reference run of the same scenario, faint;
 * `/graph`: the delivered digraph (j ⇝ k when j ∈ `used` of k's command) as graph nodes and edges;
 * `/errors/...`: log10 of E_RIC, E_LIC, E_TC and the auxiliary disagreement, computed tick by tick;
-* `/links/...`: per-link delivery ratio, per-sender state latency; `/connectivity/...`: whether the last
+* `/links/...`: per-link delivery ratio (`/links/delivery`) and latency as the receiving agent saw it, channel
+  model's delay included (`/links/latency_ms/J-K`, or the mean and max over links when there are many), and each
+  sender's state latency to the coordinator (`/links/to_recorder_ms`); `/connectivity/...`: whether the last
   window T of delivered links had a root, and how many roots all windows so far share;
 * `/events`: faults, joins, leaves, crashes (`TextLog`); `/scenario`: the scenario TOML;
 * `/data/truth`, `/data/meta`, `/data/end`: the raw truth (g, ξ, aux, alive, delivered adjacency) as float64 /
@@ -243,7 +246,7 @@ def blueprint(sc: Scenario, *, ghost: bool = True) -> rrb.Blueprint:
         rrb.Tabs(
             rrb.TextLogView(name="events", origin="/events"),
             rrb.TimeSeriesView(name="link delivery ratio", origin="/links/delivery"),
-            rrb.TimeSeriesView(name="state latency (ms)", origin="/links/latency_ms"),
+            rrb.TimeSeriesView(name="link latency (ms), at the receiver", origin="/links/latency_ms"),
             rrb.TimeSeriesView(name="uniform connectivity", origin="/connectivity"),
             rrb.TextDocumentView(name="scenario", origin="/scenario"),
         ),
@@ -392,9 +395,14 @@ class RunLogger:
         else:
             names = ["mean over links", "min over links"]
         rec.log("/links/delivery", rr.SeriesLines(names=names), static=True)
-        rec.log("/links/latency_ms", rr.SeriesLines(
+        rec.log("/links/to_recorder_ms", rr.SeriesLines(
             names=[f"agent {k}" for k in range(n)] if n <= _MAX_SERIES else ["mean", "max"],
             colors=cols if n <= _MAX_SERIES else None), static=True)
+        if len(self.links) <= _MAX_SERIES:
+            for j, k in self.links:
+                rec.log(f"/links/latency_ms/{j}-{k}", rr.SeriesLines(names=f"{j}→{k}", colors=cols[j]), static=True)
+        else:
+            rec.log("/links/latency_ms", rr.SeriesLines(names=["mean over links", "max over links"]), static=True)
         rec.log("/connectivity/window_rooted", rr.SeriesLines(
             names=f"last {self.conn_window_s:g} s of delivered links has a root"), static=True)
         rec.log("/connectivity/common_roots", rr.SeriesLines(
@@ -691,8 +699,48 @@ class RunLogger:
                 lat = np.stack([np.nanmean(lat, axis=1), np.nanmax(lat, axis=1)], axis=1)
         keep = np.isfinite(lat).all(axis=1)  # before the first state of every agent there is no line to draw
         if keep.any():
-            self._send("/links/latency_ms", b.ticks[keep], [*rr.Scalars.columns(
+            self._send("/links/to_recorder_ms", b.ticks[keep], [*rr.Scalars.columns(
                 scalars=lat[keep].ravel()).partition([lat.shape[1]] * int(keep.sum()))])
+
+    def log_link_latency(self, reports: list) -> int:
+        """The agents' and hosts' `LinkStats` heard since the last flush: one call per link that reported (a few
+        dozen at most), or one for the mean and max over links. Returns the entries on no link of the schedule."""
+        per_link: dict[int, list[tuple[int, float]]] = defaultdict(list)
+        by_tick: dict[int, list[tuple[int, float, float]]] = defaultdict(list)  # tick → (count, mean, max)
+        unknown = 0
+        for msg in reports:
+            for k, srcs, counts, means, peaks in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
+                                                     msg.latency_max_ms, strict=True):
+                for j, c, mean, peak in zip(srcs, counts, means, peaks, strict=True):
+                    e = self._link_index(j, k)
+                    if e is None:
+                        unknown += 1
+                        continue
+                    per_link[e].append((msg.tick, mean))
+                    by_tick[msg.tick].append((c, mean, peak))
+        if len(self.links) <= _MAX_SERIES:
+            for e, rows in sorted(per_link.items()):
+                rows.sort()
+                j, k = self.links[e]
+                ticks = np.array([t for t, _ in rows], dtype=np.int64)
+                self._send(f"/links/latency_ms/{j}-{k}", ticks,
+                           [*rr.Scalars.columns(scalars=np.array([v for _, v in rows]))])
+        elif by_tick:
+            ticks = np.array(sorted(by_tick), dtype=np.int64)
+            vals = []
+            for t in ticks.tolist():
+                c, mean, peak = (np.asarray(x, dtype=float) for x in zip(*by_tick[t], strict=True))
+                vals.append((float((c * mean).sum() / max(c.sum(), 1.0)), float(peak.max())))
+            self._send("/links/latency_ms", ticks, [*rr.Scalars.columns(
+                scalars=np.asarray(vals).ravel()).partition([2] * len(ticks))])
+        return unknown
+
+    def _link_index(self, j: int, k: int) -> int | None:
+        if not self.links:
+            return None
+        want = j * self.n + k
+        at = int(np.searchsorted(self._link_keys, want))
+        return at if at < len(self.links) and self._link_keys[at] == want else None
 
     def errors(self, b: TickBatch) -> dict[str, np.ndarray]:
         """The convergence report's error series on these ticks alone, each tick judged on its live agents."""
@@ -961,6 +1009,9 @@ class Recorder:
         self.n_ticks = 0
         self.late_messages = 0  # arrived for a tick already written (the trajectory reconciles its truth)
         self.queue: list[tuple] = []  # (t_s | None, level, text) and ("fault", Fault)
+        self.link_reports: list = []  # LinkStats heard, not logged yet
+        self.link_reports_heard = 0
+        self.link_entries_unknown = 0  # entries of a report on no link of the schedule: not drawn
         self.written = np.zeros(sc.n_steps, dtype=np.uint64)  # tick → digest of the truth row written (0: none)
         # aux of the last written tick before the dead are masked; before tick 0, the scenario's initial aux
         # (what every agent starts with), as the collector carries it
@@ -993,6 +1044,7 @@ class Recorder:
             *(s.declare_subscriber(key, callback) for key, callback in own),
             s.declare_subscriber(keys.events, self._on_event),
             s.declare_subscriber(keys.control("fault"), self._on_fault),
+            s.declare_subscriber(keys.link_stats("*"), self._on_links),
         ]
         from swarm.transport import LivelinessWatcher
 
@@ -1060,6 +1112,12 @@ class Recorder:
         with self.lock:
             self.queue.append((msg.t_s if msg.t_s > 0 else None, level, f"{msg.source}: {msg.kind}: {msg.text}",
                                self._latest_tick))
+
+    def _on_links(self, sample) -> None:
+        msg = self.channels["links"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+        if msg is not None:
+            with self.lock:
+                self.link_reports.append(msg)
 
     def _on_fault(self, sample) -> None:
         msg = self.channels["fault"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -1162,6 +1220,10 @@ class Recorder:
         """Events, with the tick that was the latest when they were heard (not when they are written)."""
         with self.lock:
             items, self.queue = self.queue, []
+            reports, self.link_reports = self.link_reports, []
+        if reports:
+            self.link_reports_heard += len(reports)
+            self.link_entries_unknown += self.log.log_link_latency(reports)
         dt = self.sc.dt_s
         for first, second, third, heard_at in items:
             if first == "fault":
@@ -1323,7 +1385,8 @@ class Recorder:
                 "cpu_s": round(cpu_s, 4), "callback_s": round(self.callback_s, 4),
                 "writer_cpu_s": round(self.flush_cpu_s, 4), "cpu_per_tick_us": round(1e6 * cpu_s / n_ticks, 1),
                 "ghost_wall_s": round(self.ghost_wall_s, 3),
-                "late_messages": self.late_messages, "reconciled_ticks": self.reconciled}
+                "late_messages": self.late_messages, "reconciled_ticks": self.reconciled,
+                "link_reports": self.link_reports_heard, "link_entries_unknown": self.link_entries_unknown}
 
 
 def _summary_verdict(summary: dict) -> str:

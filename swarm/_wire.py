@@ -34,6 +34,7 @@ __all__ = [
     "Event",
     "Fault",
     "Keys",
+    "LinkStats",
     "Pose",
     "PoseBatch",
     "SecretError",
@@ -142,6 +143,21 @@ class CmdBatch(_Msg, tag="cmds"):
     used: tuple[tuple[int, ...], ...]  # per agent
 
 
+class LinkStats(_Msg, tag="links"):
+    """An agent or a host → the recorder, about once a second: what each in-link of the agents it runs passed on
+    since the last report, and how late. Latency = receive time − the state's stamp, plus the channel model's
+    emulated delay: when the message reached the receiving agent's law, in the sender's and receiver's wall
+    clocks (one host's clock on a single machine)."""
+
+    tick: int  # the reporting process's tick at the report
+    t_s: float
+    agents: tuple[int, ...]  # the receivers, increasing, all within the block named by the key
+    sources: tuple[tuple[int, ...], ...]  # per receiver: the in-neighbours whose link delivered in the period
+    delivered: tuple[tuple[int, ...], ...]  # per link: states that passed the channel model in the period
+    latency_ms: tuple[tuple[float, ...], ...]  # per link: their mean latency
+    latency_max_ms: tuple[tuple[float, ...], ...]  # per link: the largest
+
+
 class Control(_Msg, tag="control"):
     """Coordinator → everyone: start, stop. `arg` is command-specific JSON-able text."""
 
@@ -173,8 +189,8 @@ class Event(_Msg, tag="event"):
     text: str
 
 
-AnyMsg = Pose | State | Cmd | WorldTick | PoseBatch | StateBatch | CmdBatch | Control | Fault | Event
-M = TypeVar("M", Pose, State, Cmd, WorldTick, PoseBatch, StateBatch, CmdBatch, Control, Fault, Event)
+AnyMsg = Pose | State | Cmd | WorldTick | PoseBatch | StateBatch | CmdBatch | LinkStats | Control | Fault | Event
+M = TypeVar("M", Pose, State, Cmd, WorldTick, PoseBatch, StateBatch, CmdBatch, LinkStats, Control, Fault, Event)
 
 
 @dataclass(frozen=True)
@@ -213,6 +229,10 @@ class Keys:
 
     def hosted_cmd(self, block: str) -> str:
         return f"{self.root}/hosted/{block}/cmd"
+
+    def link_stats(self, block: str) -> str:
+        """An agent (block `K-K`) or a host (`LO-HI`) → the recorder: its in-links' delivery and latency."""
+        return f"{self.root}/links/{block}"
 
     @property
     def world_tick(self) -> str:
@@ -507,6 +527,23 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
             return "neighbour id"
         return None
 
+    def links_ok(msg) -> str | None:
+        # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver
+        count = len(msg.agents)
+        if any(len(getattr(msg, f)) != count for f in ("sources", "delivered", "latency_ms", "latency_max_ms")):
+            return "links length"
+        for k, src, got, mean, peak in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
+                                           msg.latency_max_ms, strict=True):
+            if not len(src) == len(got) == len(mean) == len(peak):
+                return "links length"
+            if any(not 0 <= j < n_agents or j == k for j in src):
+                return "neighbour id"
+            if any(c < 0 for c in got):
+                return "negative counter"
+            if not _finite(mean) or not _finite(peak) or any(x < 0 for x in (*mean, *peak)):
+                return "latency not finite and ≥ 0"
+        return None
+
     last = None if n_steps is None else n_steps + 1
     batch = {"max_tick": last, "key_block": 2}  # world/poses/<block>, hosted/<block>/state|cmd
     return {
@@ -520,6 +557,8 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
         "states": Channel(StateBatch, n_agents=n_agents, check=poses_ok, secret=secret,
                           per_agent={"g": d2, "aux": aux_dim, "xi": algebra_dim}, **batch),
         "cmds": Channel(CmdBatch, n_agents=n_agents, secret=secret, per_agent={"xi": algebra_dim}, **batch),
+        "links": Channel(LinkStats, n_agents=n_agents, check=links_ok, secret=secret, per_agent={},
+                         **{**batch, "key_block": 1}),  # links/<block>
         "control": Channel(Control, secret=secret),
         "fault": Channel(Fault, n_agents=n_agents, check=_fault_ok(n_agents), secret=secret),
         "event": Channel(Event, secret=secret),

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import msgspec
+import numpy as np
 
 from swarm.scenario import GraphSpec, Scenario, ScheduleSpec, load_scenario
 from swarm.trajectory import Trajectory
@@ -67,3 +68,57 @@ def processes_of(run_id: str) -> list[int]:
         if run_id.encode() in cmd:
             pids.append(int(d.name))
     return pids
+
+
+# -- reading a Rerun recording back (rr.chunk.RrdReader) ------------------------------------------------
+
+
+def rrd_chunks(path: Path, entity: str | None = None) -> list:
+    import warnings
+
+    import rerun as rr
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return [c for c in rr.chunk.RrdReader(path).stream() if entity is None or c.entity_path == entity]
+
+
+def rrd_rows(path: Path, entity: str, component: str) -> tuple[np.ndarray, list]:
+    """(ticks, values) of a temporal component, in tick order; values are Python lists (one per row)."""
+    ticks, values = [], []
+    for ch in rrd_chunks(path, entity):
+        if ch.is_static:
+            continue
+        rb = ch.to_record_batch()
+        if component not in rb.schema.names:
+            continue
+        ticks += rb.column("tick").to_pylist()
+        values += rb.column(component).to_pylist()
+    order = np.argsort(ticks, kind="stable")
+    return np.asarray(ticks, dtype=np.int64)[order], [values[i] for i in order]
+
+
+def rrd_static(path: Path, entity: str, component: str):
+    for ch in rrd_chunks(path, entity):
+        rb = ch.to_record_batch()
+        if ch.is_static and component in rb.schema.names:
+            return rb.column(component).to_pylist()[-1]
+    return None
+
+
+def rrd_events(path: Path) -> list[tuple[int, str, str]]:
+    """(tick, level, text) of the recording's /events log, in tick order."""
+    ticks, texts = rrd_rows(path, "/events", "TextLog:text")
+    _, levels = rrd_rows(path, "/events", "TextLog:level")
+    return [(int(t), lv[0], tx[0]) for t, lv, tx in zip(ticks, levels, texts, strict=True)]
+
+
+def rrd_link_latency(path: Path) -> dict[tuple[int, int], np.ndarray]:
+    """(j, k) → the per-link latency series (ms) the receiving agents reported, as logged under /links/latency_ms."""
+    prefix = "/links/latency_ms/"
+    out = {}
+    for entity in sorted({c.entity_path for c in rrd_chunks(path) if c.entity_path.startswith(prefix)}):
+        j, k = (int(x) for x in entity[len(prefix):].split("-"))
+        _, rows = rrd_rows(path, entity, "Scalars:scalars")
+        out[(j, k)] = np.asarray(rows, dtype=float).ravel()
+    return out

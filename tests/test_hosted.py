@@ -15,6 +15,7 @@ from swarm.transport import free_tcp_endpoint
 from swarm.wire import SCHEMA_VERSION, CmdBatch, Keys, PoseBatch, StateBatch, channels_for
 from tests import _runs as R
 from tests.test_runtime import CHANNELS, LAW_SCENARIOS, assert_matches_reference
+from topology import build_schedule
 
 SEED = 20261213
 print(f"hosted tests: seed {SEED}")
@@ -34,6 +35,10 @@ def test_hosted_lockstep_equals_reference(law, tmp_path):
     assert links and all(link["dropped_zenoh"] == 0 and link["received"] == link["sent"] for link in links)
     assert summary["counters_missing"] == []
     assert all(summary["counters"][f"agent/{k}"]["states sent"] == sc.n_steps for k in range(6))
+    # the hosts report every in-link's latency to the recorder (in-memory links too): perfect links, no delay
+    latency = R.rrd_link_latency(out / "recording.rrd")
+    assert set(latency) == {(link["src"], link["dst"]) for link in links}
+    assert all(np.isfinite(v).all() and (v >= 0).all() for v in latency.values())
 
 
 @pytest.mark.parametrize("channel", sorted(CHANNELS))
@@ -45,6 +50,16 @@ def test_hosted_lockstep_equals_reference_under_loss_delay_and_faults(channel, t
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     tr, summary = assert_matches_reference(sc, out)
     assert sum(link["dropped_channel"] for link in summary["links"]) > 0 and tr.adjacency.sum() > 0
+    # per-link latency as the hosts saw it, the channel model's delay included: never below the least delay the
+    # model draws (uniform: delay − jitter), on every link that passed anything on
+    latency = R.rrd_link_latency(out / "recording.rrd")
+    union = {(int(j), int(k)) for j, k in build_schedule(sc).union()}
+    assert latency and set(latency) <= union
+    ch = sc.channel
+    floor_ms = ch.delay_ms - ch.jitter_ms if ch.delay_dist == "uniform" else 0.0
+    print(f"{channel}: link latency {min(v.min() for v in latency.values()):.1f}..."
+          f"{max(v.max() for v in latency.values()):.1f} ms, floor {floor_ms:g} ms")
+    assert all((v >= floor_ms).all() for v in latency.values())
 
 
 def test_hosted_and_separate_agents_mix_in_one_run(tmp_path):

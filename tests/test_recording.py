@@ -13,18 +13,20 @@ import shutil
 import signal
 import subprocess
 import time
-import warnings
 from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
 
+from swarm._scenario import ChannelSpec, LinkOverrideSpec
 from swarm.scenario import EventSpec, GainsSpec, GraphSpec
 from tests import _runs as R
 
 SEED = 3
 EPS_LOG10 = -3.0  # eps = 1e-3, the scenarios' default
+DELAY_MS = 100.0  # the faulted run's link 2 ⇝ 3: a constant channel-model delay
+print(f"recording tests: seed {SEED}")
 
 
 def _sc(**kw):
@@ -40,9 +42,10 @@ def _swarm(tmp_path: Path, *args: str, timeout: float = 120.0) -> subprocess.Com
 
 @pytest.fixture(scope="module")
 def faulted(tmp_path_factory):
-    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s."""
+    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s, and link 2 ⇝ 3 delayed."""
     tmp = tmp_path_factory.mktemp("faulted")
-    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3)])
+    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3)],
+             channel=ChannelSpec(links=[LinkOverrideSpec(edge=(2, 3), delay_ms=DELAY_MS, delay_dist="constant")]))
     proc, out = R.run(sc, tmp)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return sc, out, tmp
@@ -61,35 +64,7 @@ def partitioned(tmp_path_factory):
 # -- reading a recording back ------------------------------------------------------------------------
 
 
-def _chunks(path: Path, entity: str):
-    import rerun as rr
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return [c for c in rr.chunk.RrdReader(path).stream() if c.entity_path == entity]
-
-
-def _rows(path: Path, entity: str, component: str) -> tuple[np.ndarray, list]:
-    """(ticks, values) of a temporal component, in tick order; values are Python lists (one per row)."""
-    ticks, values = [], []
-    for ch in _chunks(path, entity):
-        if ch.is_static:
-            continue
-        rb = ch.to_record_batch()
-        if component not in rb.schema.names:
-            continue
-        ticks += rb.column("tick").to_pylist()
-        values += rb.column(component).to_pylist()
-    order = np.argsort(ticks, kind="stable")
-    return np.asarray(ticks)[order], [values[i] for i in order]
-
-
-def _static(path: Path, entity: str, component: str):
-    for ch in _chunks(path, entity):
-        rb = ch.to_record_batch()
-        if ch.is_static and component in rb.schema.names:
-            return rb.column(component).to_pylist()[-1]
-    return None
+_rows, _static = R.rrd_rows, R.rrd_static
 
 
 def _errors(path: Path) -> dict[str, np.ndarray]:
@@ -170,6 +145,211 @@ def test_graph_view_edges_follow_the_delivered_adjacency(faulted):
         current = change.get(int(t), current)
         k, j = np.nonzero(tr.adjacency[i] & ~np.eye(n, dtype=bool))
         assert current == set(zip(j.tolist(), k.tolist(), strict=True)), f"tick {t}"
+
+
+def test_circle_centre_estimates_converge_to_the_reference_circle_centre(faulted):
+    """SE(2): each agent's circle-centre estimate (from its own auxiliary state) ends on the reference's circle."""
+    from sim_world._reference import run_reference
+    from swarm import _metrics as M
+
+    sc, out, _ = faulted
+    G, law = sc.lie_group(), sc.build_law()
+    ref = run_reference(sc)
+    truth = M.se2_circle_centres(G, ref.g[-1], ref.xi[-1]).centres_m  # (N, 2): the true motion's centres
+    centre = truth.mean(axis=0)
+    assert np.ptp(truth, axis=0).max() < 1e-3  # LIC: one common circle
+    ticks, rows = _rows(out / "recording.rrd", "/world/estimate", "Points3D:positions")
+    assert len(ticks) == sc.n_steps and all(len(r) == sc.n_agents for r in rows)
+    first, last = (np.asarray(rows[i], dtype=float)[:, :2] for i in (0, -1))
+    err0, err1 = (np.linalg.norm(x - centre, axis=1).max() for x in (first, last))
+    print(f"circle-centre estimates: {err0:.3g} m from the reference's centre at t = 0, {err1:.3g} m at the end")
+    assert err1 < 1e-3 < 0.1 < err0
+    # and they are the agents' own estimates: the logged truth's aux, not the true velocities
+    tr, _ = R.load(out)
+    own = M.se2_circle_centres(G, tr.g[0], law.eta_left(tr.aux[0])).centres_m
+    np.testing.assert_allclose(first, own, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["tc-general-se3-ring", "tc-general-so3-ring"])
+def test_helix_and_rotation_axis_estimates_converge_to_the_true_axis(name, tmp_path):
+    """SE(3) helix axis and SO(3) rotation axis, each agent's estimate, through the recorder's own logging code
+    (the reference run logged by `log_trajectory`, as `swarm reference --rrd` does: no live run needed)."""
+    from coordinator._recorder import log_trajectory
+    from sim_world._reference import run_reference
+    from swarm import _metrics as M
+
+    sc = R.scenario(name, n_agents=4, duration_s=4.0, seed=SEED)
+    G = sc.lie_group()
+    ref = run_reference(sc)
+    path = log_trajectory(ref, sc, tmp_path / "ref.rrd")
+    ticks, rows = _rows(path, "/world/estimate/axes", "LineStrips3D:strips")
+    np.testing.assert_array_equal(ticks, np.arange(sc.n_steps))
+
+    def directions(row) -> np.ndarray:
+        seg = np.asarray(row, dtype=float)  # (N, 2, 3): p − h·u, p + h·u
+        d = seg[:, 1] - seg[:, 0]
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    if G.name == "SE3":
+        true = M.se3_helix_from_velocity(G, ref.g[-1], ref.xi[-1])
+        true_dir, true_point = true.direction, true.axis_point_m
+    else:
+        w = np.einsum("nij,nj->ni", G.rotation(ref.g[-1]), ref.xi[-1][:, -3:])
+        true_dir, true_point = w / np.linalg.norm(w, axis=1, keepdims=True), None
+    first, last = directions(rows[0]), directions(rows[-1])
+    print(f"{name}: axis estimates spread {np.ptp(first, axis=0).max():.3g} at t = 0, "
+          f"{np.ptp(last, axis=0).max():.3g} at the end; off the true axis by {np.abs(last - true_dir).max():.3g}")
+    assert np.ptp(first, axis=0).max() > 0.1  # they start apart
+    assert np.abs(last - true_dir).max() < 5e-3
+    if true_point is not None:  # SE(3): the axis points too (each the foot of the perpendicular from the origin)
+        _, pts = _rows(path, "/world/estimate", "Points3D:positions")
+        assert np.abs(np.asarray(pts[-1], dtype=float) - true_point).max() < 5e-3
+
+
+def _series(path: Path, entity: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(ticks, values (T, S), names) of a time series entity with named lines."""
+    names = _static(path, entity, "SeriesLines:names")
+    ticks, rows = _rows(path, entity, "Scalars:scalars")
+    return ticks, np.asarray(rows, dtype=float).reshape(len(ticks), -1), names
+
+
+def test_delivery_ratio_follows_the_delivered_links_over_its_window(faulted):
+    """The 1 s windowed ratio of each link is the delivered share of its scheduled ticks, exactly: the failed
+    0 ⇝ 1 falls by the fault's 30 ticks in (at most) 100 and recovers a window after the heal."""
+    sc, out, _ = faulted
+    tr, _ = R.load(out)
+    ticks, ratio, names = _series(out / "recording.rrd", "/links/delivery")
+    np.testing.assert_array_equal(ticks, np.arange(sc.n_steps))
+    W = round(1.0 / sc.dt_s)
+    for i, name in enumerate(names):
+        j, k = (int(x) for x in name.split("→"))
+        a = tr.adjacency[:, k, j].astype(float)  # a ring: every link is scheduled every tick
+        want = np.array([a[max(0, t - W + 1): t + 1].mean() for t in range(len(a))])
+        np.testing.assert_allclose(ratio[:, i], want, atol=1e-12, err_msg=name)
+    r01 = ratio[:, names.index("0→1")]
+    fault, heal = round(0.5 / sc.dt_s), round(0.8 / sc.dt_s)
+    assert np.all(r01[:fault] == 1.0) and r01[heal - 1] == pytest.approx(1 - (heal - fault) / min(W, heal))
+    assert np.all(r01[fault:heal - 1 + W] < 1.0) and r01[heal - 1 + W] == 1.0  # the last failed tick leaves it
+    # the delayed link delivers nothing over its first ⌈delay / dt⌉ ticks: a real first-window dip, not a fault
+    r23 = ratio[:, names.index("2→3")]
+    lag = round(DELAY_MS / 1e3 / sc.dt_s)
+    assert r23[lag - 1] == 0.0 and r23[-1] == 1.0
+
+
+def test_per_link_latency_is_the_receivers_and_includes_the_channel_delay(faulted):
+    """Reported by every agent for its in-links: the delayed 2 ⇝ 3 is at least its configured delay, the others
+    are what crossing zenoh on this host costs (far less)."""
+    sc, out, _ = faulted
+    path = out / "recording.rrd"
+    _, summary = R.load(out)
+    links = {(lk["src"], lk["dst"]) for lk in summary["links"]}
+    medians = {}
+    for j, k in sorted(links):
+        ticks, values, names = _series(path, f"/links/latency_ms/{j}-{k}")
+        assert names == [f"{j}→{k}"] and len(ticks) >= 1, (j, k)
+        assert np.all(np.isfinite(values)) and np.all(values >= 0.0)
+        medians[(j, k)] = float(np.median(values))
+    print("per-link latency, median ms:", {f"{j}→{k}": round(v, 2) for (j, k), v in medians.items()})
+    assert medians.pop((2, 3)) >= DELAY_MS
+    assert max(medians.values()) < DELAY_MS  # no other link is delayed by the channel model
+    assert summary["recorder"]["link_reports"] >= sc.n_agents and summary["recorder"]["link_entries_unknown"] == 0
+    # the coordinator-side latency of each sender's states is kept apart from the links'
+    _, to_rec, names = _series(path, "/links/to_recorder_ms")
+    assert names == [f"agent {k}" for k in range(sc.n_agents)] and np.all(to_rec >= 0)
+
+
+def _roots_count(window: np.ndarray) -> int:
+    """Agents that reach every other one along window[k, j] = 1 (j ⇝ k) edges: a root of the digraph."""
+    n = len(window)
+    reach = (window.T > 0) | np.eye(n, dtype=bool)  # reach[j, k]: j ⇝ k
+    for _ in range(n):
+        reach = reach | ((reach.astype(int) @ reach.astype(int)) > 0)
+    return int(reach.all(axis=1).sum())
+
+
+def test_uniform_connectivity_windows_are_recomputed_from_the_delivered_links(faulted, partitioned):
+    """Each tick's plotted window is the union of the delivered links of the last T: recomputed here from
+    trajectory.npz. The faulted ring keeps every agent a root; the two cliques never have one."""
+    for fixture, want_rooted in ((faulted, 1.0), (partitioned, 0.0)):
+        sc, out, _ = fixture
+        tr, _ = R.load(out)
+        path = out / "recording.rrd"
+        ticks, rooted = _rows(path, "/connectivity/window_rooted", "Scalars:scalars")
+        _, common = _rows(path, "/connectivity/common_roots", "Scalars:scalars")
+        W = round(1.0 / sc.dt_s)  # the schedule's tightest window is one tick: the plot's floor of 1 s applies
+        np.testing.assert_array_equal(ticks, np.arange(W - 1, sc.n_steps))  # from the first full window on
+        adj = tr.adjacency & ~np.eye(sc.n_agents, dtype=np.uint8)[None].astype(bool)
+        roots = [_roots_count(adj[t - W + 1: t + 1].any(axis=0)) for t in ticks]
+        np.testing.assert_array_equal(np.asarray(rooted, dtype=float).ravel(), np.where(np.array(roots) > 0, 1.0, 0.0))
+        assert np.all(np.asarray(rooted, dtype=float) == want_rooted)
+        assert np.asarray(common, dtype=float).ravel()[-1] == (sc.n_agents if want_rooted else 0)
+    events = [text for _, _, text in R.rrd_events(partitioned[1] / "recording.rrd")]
+    assert "delivered links: no root common to every 1 s window any more" in events
+
+
+def test_scenario_text_parses_back_to_the_scenario(faulted):
+    from swarm._scenario import decode_scenario
+
+    sc, out, _ = faulted
+    (text,) = _static(out / "recording.rrd", "/scenario", "TextDocument:text")
+    assert decode_scenario(text) == sc
+    assert _static(out / "recording.rrd", "/scenario", "TextDocument:media_type") == ["text/plain"]
+
+
+def test_blueprint_opens_on_the_3d_view_the_graph_the_error_plots_and_the_event_log(faulted):
+    """The file's blueprint store holds the views the issue asks for, each on an origin the recording fills."""
+    import rerun as rr
+
+    from coordinator._recorder import VIEW_3D
+
+    _, out, _ = faulted
+    path = out / "recording.rrd"
+    reader = rr.chunk.RrdReader(path)
+    (bp,) = reader.blueprints()
+    views = {}
+    for ch in reader.stream(store=bp):
+        rb = ch.to_record_batch()
+        if "ViewBlueprint:class_identifier" in rb.schema.names:
+            views[rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]] = (
+                rb.column("ViewBlueprint:class_identifier").to_pylist()[-1][0],
+                rb.column("ViewBlueprint:space_origin").to_pylist()[-1][0])
+    assert views[VIEW_3D] == ("3D", "/")
+    assert views["delivered graph (j → k: j heard by k)"] == ("Graph", "/graph")
+    assert views["coordination errors, log10"] == ("TimeSeries", "/errors")
+    assert views["events"] == ("TextLog", "/events")
+    assert views["link latency (ms), at the receiver"] == ("TimeSeries", "/links/latency_ms")
+    chunks = R.rrd_chunks(path)
+    over_time = {c.entity_path for c in chunks if not c.is_static and c.num_rows}
+    static = {c.entity_path for c in chunks if c.is_static and c.num_rows}
+    for name, (kind, origin) in views.items():  # a plot, a graph, a log: data over time; the scenario: static text
+        filled = static if kind == "TextDocument" else over_time
+        assert any(e == origin or e.startswith(origin.rstrip("/") + "/") for e in filled), f"{name}: {origin} empty"
+
+
+def test_link_stats_messages_are_validated():
+    from swarm.wire import SCHEMA_VERSION, Keys, LinkStats, channels_for
+
+    sc = _sc()
+    ch = channels_for(sc.lie_group(), n_agents=4, aux_dim=sc.build_law().aux_dim, secret=b"k" * 32,
+                      n_steps=sc.n_steps)["links"]
+    key = Keys("r").link_stats("2-3")
+
+    def msg(**kw):
+        base = dict(v=SCHEMA_VERSION, tick=5, t_s=0.05, agents=(2, 3), sources=((1,), (0, 2)), delivered=((5,), (5, 4)),
+                    latency_ms=((1.0,), (2.0, 100.0)), latency_max_ms=((1.5,), (2.5, 101.0)))
+        return LinkStats(**(base | kw))
+
+    assert ch.decode(ch.encode(msg(), key=key), key=key) == msg()
+    for bad, reason in ((msg(agents=(1, 3)), "agent id outside the key's block"),
+                        (msg(sources=((1,), (0,))), "links length"),
+                        (msg(sources=((2,), (0, 2))), "neighbour id"),
+                        (msg(latency_ms=((float("nan"),), (2.0, 1.0))), "latency not finite and ≥ 0"),
+                        (msg(latency_max_ms=((-1.0,), (2.5, 1.0))), "latency not finite and ≥ 0")):
+        before = ch.rejected[(key, reason)]
+        assert ch.decode(ch.encode(bad, key=key), key=key) is None
+        assert ch.rejected[(key, reason)] == before + 1, (reason, ch.rejected)
+    forged = ch.encode(msg(), key=Keys("r").link_stats("0-3"))  # signed for another key
+    assert ch.decode(forged, key=key) is None and ch.rejected[(key, "bad signature")] == 1
 
 
 def test_recorded_truth_equals_trajectory_npz_and_check_agrees_with_summary(faulted):

@@ -46,18 +46,20 @@ class InLink:
     def src(self) -> int:
         return self.model.src
 
-    def offer(self, sent_tick: int, payload: Any, *, up: bool) -> None:
-        """j's tick-`sent_tick` message has arrived over zenoh; the link decides what becomes of it."""
+    def offer(self, sent_tick: int, payload: Any, *, up: bool) -> float | None:
+        """j's tick-`sent_tick` message has arrived over zenoh; the link decides what becomes of it. Returns the
+        emulated delay (s) of a message the link passes on, None for one it drops."""
         self.counts["arrived"] += 1
         decision = self.model.decide(sent_tick, t_send_s=sent_tick * self.dt_s)  # drawn even when down: aligned
         if not up:
             self.counts["dropped: link down"] += 1
-            return
+            return None
         if not decision.delivered:
             self.counts[f"dropped: {decision.reason}"] += 1
-            return
+            return None
         arrival = sent_tick + max(0, math.ceil(decision.delay_s / self.dt_s - 1e-9))
         self._in_flight.append((arrival, sent_tick, payload))
+        return decision.delay_s
 
     def take(self, tick: int) -> tuple[int, Any] | None:
         """(sent tick, payload) of the newest message arrived by `tick` and not yet superseded, or None."""

@@ -1,0 +1,75 @@
+"""Per-link latency as the receiving end sees it, reported to the recorder about once a second (`LinkStats`).
+
+The recorder hears every state too, but only at the coordinator: how late a state reached the agent that uses
+it, through the channel model's emulated delay, is known at the receiver alone. Each process accumulates, per
+in-link of the agents it runs, the states that passed the channel model and their latency, and puts one small
+signed message per period: a single agent as block `K-K`, a host as its block.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm._wire import SCHEMA_VERSION, LinkStats
+
+__all__ = ["LinkLatency", "report_every_ticks"]
+
+_REPORT_PERIOD_S = 1.0
+
+
+def report_every_ticks(dt_s: float) -> int:
+    return max(1, round(_REPORT_PERIOD_S / dt_s))
+
+
+class LinkLatency:
+    """Sums per link j ⇝ k (`edges`, (E, 2), sorted by k then j) since the last `report`; not thread-safe (the
+    caller holds its lock)."""
+
+    def __init__(self, edges: np.ndarray) -> None:
+        e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+        self.edges = e[np.lexsort((e[:, 0], e[:, 1]))]
+        self.n = np.zeros(len(self.edges), dtype=np.int64)
+        self.sum_ms = np.zeros(len(self.edges))
+        self.max_ms = np.zeros(len(self.edges))
+
+    def add(self, e: int, ms: float) -> None:
+        """One state passed the channel model on link `e` (an index into `edges`), `ms` late."""
+        ms = max(0.0, float(ms))  # the clocks of two processes of one host: ≥ 0 up to their reading order
+        self.n[e] += 1
+        self.sum_ms[e] += ms
+        if ms > self.max_ms[e]:
+            self.max_ms[e] = ms
+
+    def add_senders(self, n: np.ndarray, sum_ms: np.ndarray, max_ms: np.ndarray) -> None:
+        """Per-sender sums (arrays over agent ids) onto every link from that sender: where links add no delay of
+        their own, a state is as late on each of them as it was arriving."""
+        src = self.edges[:, 0]
+        self.n += n[src]
+        self.sum_ms += sum_ms[src]
+        np.maximum(self.max_ms, max_ms[src], out=self.max_ms)
+
+    def positions(self) -> dict[tuple[int, int], int]:
+        """(j, k) → the position of link j ⇝ k in `edges`."""
+        return {(j, k): i for i, (j, k) in enumerate(self.edges.tolist())}
+
+    def report(self, tick: int, t_s: float) -> LinkStats | None:
+        """The period's message (links that delivered nothing are left out), or None; the sums start again."""
+        n, total, peak = self.n.copy(), self.sum_ms.copy(), self.max_ms.copy()
+        self.clear()
+        got = np.flatnonzero(n)
+        if not len(got):
+            return None
+        k_of = self.edges[got, 1]
+        agents, starts = np.unique(k_of, return_index=True)
+        cuts = [*starts.tolist()[1:], len(got)]
+        mean = (total[got] / n[got]).tolist()
+        src, cnt, mx = self.edges[got, 0].tolist(), n[got].tolist(), peak[got].tolist()
+        sl = [slice(a, b) for a, b in zip(starts.tolist(), cuts, strict=True)]
+        return LinkStats(v=SCHEMA_VERSION, tick=int(tick), t_s=float(t_s), agents=tuple(agents.tolist()),
+                         sources=tuple(tuple(src[s]) for s in sl), delivered=tuple(tuple(cnt[s]) for s in sl),
+                         latency_ms=tuple(tuple(mean[s]) for s in sl), latency_max_ms=tuple(tuple(mx[s]) for s in sl))
+
+    def clear(self) -> None:
+        self.n[:] = 0
+        self.sum_ms[:] = 0.0
+        self.max_ms[:] = 0.0
