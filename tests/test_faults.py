@@ -89,6 +89,18 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
     assert other[x:y].mean() > 0.5 and other[outside].mean() > 0.5
     kinds = [(e["source"], e["kind"]) for e in summary["events"]]
     assert ("coordinator", "fault") in kinds and ("agent/1", "fault") in kinds
+    # the recording's event log: the agent's own lines at the very ticks it applied them, and the request as the
+    # recorder heard it (stamped with its newest tick then: within half a second of the agent's)
+    events = R.rrd_events(out / "recording.rrd")
+    at = {text: (tick, level) for tick, level, text in events}
+    assert at[f"agent/1: fault: link 0→1 failed from tick {x}"] == (x, "WARN")
+    assert at[f"agent/1: fault: healed 0→1 from tick {y}"] == (y, "WARN")
+    requested = [tick for tick, level, text in events if text == "live fault requested: fail 0→1" and level == "WARN"]
+    assert len(requested) == 1 and abs(requested[0] - x) <= round(0.5 / sc.dt_s), (requested, x)
+    # single agents in realtime report their in-links' latency too
+    latency = R.rrd_link_latency(out / "recording.rrd")
+    assert {k for _, k in latency} == set(range(sc.n_agents))
+    assert all(np.isfinite(v).all() and (v >= 0).all() for v in latency.values())
 
 
 def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tmp_path):
@@ -119,3 +131,15 @@ def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tm
     link = next(lk for lk in summary["links"] if lk["src"] == 1 and lk["dst"] == 2)
     assert link["channel"].get("dropped: loss", 0) > 0
     assert "swarm/fault-test-2/control/fault [agent id]" in summary["rejected"]["coordinator"]
+    # the recording's event log: the requests, each agent applying the partition, and the crash (SIGKILL)
+    events = R.rrd_events(out / "recording.rrd")
+    first = {}
+    for tick, level, text in events:
+        first.setdefault(text.split(" from tick")[0], (tick, level))
+    assert first["live fault requested: link 1→2"][1] == "WARN"
+    assert first["live fault requested: partition 0,1 / 2,3 for 0.5 s"][1] == "WARN"
+    for k in range(4):
+        assert first[f"agent/{k}: fault: partition 0,1 / 2,3"][1] == "WARN"
+    crash = [(tick, level) for tick, level, text in events if text.startswith("agent 3 lost: liveliness token gone")]
+    assert len(crash) == 1 and crash[0][1] == "ERROR", events
+    assert crash[0][0] >= first["live fault requested: partition 0,1 / 2,3 for 0.5 s"][0]  # killed after it

@@ -175,6 +175,16 @@ def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path)
     assert not tr.alive[-1, 4] and tr.alive[-1, [0, 1, 2, 3, 5]].all()
     link = next(lk for lk in summary["links"] if lk["src"] == 1 and lk["dst"] == 2)
     assert link["channel"].get("dropped: loss", 0) > 0
+    # the recording's event log: agent 4 leaves its block at a tick (logged at that tick), then its token goes
+    events = R.rrd_events(out / "recording.rrd")
+    left = [(t, lv, tx) for t, lv, tx in events if tx.startswith("agent/4: left: killed (swarm kill) at tick ")]
+    lost = [(t, lv) for t, lv, tx in events if tx.startswith("agent 4 lost: liveliness token gone")]
+    assert len(left) == 1 and left[0][1] == "WARN" and left[0][0] == int(left[0][2].rsplit(" ", 1)[1]), events
+    assert len(lost) == 1 and lost[0][1] == "ERROR", events
+    # hosts in realtime report their in-links' latency: every agent's in-links were heard from
+    latency = R.rrd_link_latency(out / "recording.rrd")
+    assert {k for _, k in latency} == set(range(sc.n_agents))
+    assert all(np.isfinite(v).all() and (v >= 0).all() for v in latency.values())
 
 
 def test_garbage_and_forged_batches_change_nothing_and_are_counted(tmp_path):
