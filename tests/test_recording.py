@@ -352,6 +352,32 @@ def test_link_stats_messages_are_validated():
     assert ch.decode(forged, key=key) is None and ch.rejected[(key, "bad signature")] == 1
 
 
+def test_many_links_plot_the_mean_and_max_latency_and_unknown_links_are_counted(tmp_path):
+    """Above the series cap (40 links of a 20-ring): one entity, the delivered-weighted mean and the max over the
+    links that reported at a tick; an entry for a link the schedule never has is not drawn, and is counted."""
+    import rerun as rr
+
+    from coordinator._recorder import RunLogger
+    from swarm.wire import SCHEMA_VERSION, LinkStats
+
+    sc = R.scenario("lic-se2-ring", n_agents=20, duration_s=1.0, seed=SEED)
+    rec = rr.RecordingStream("lieswarm-test")
+    rec.save(str(tmp_path / "x.rrd"))
+    log = RunLogger(rec, sc)
+    log.log_static()
+    a = LinkStats(v=SCHEMA_VERSION, tick=10, t_s=0.1, agents=(1, 2), sources=((0, 2), (1,)), delivered=((3, 1), (4,)),
+                  latency_ms=((10.0, 50.0), (20.0,)), latency_max_ms=((12.0, 60.0), (25.0,)))
+    b = LinkStats(v=SCHEMA_VERSION, tick=20, t_s=0.2, agents=(5,), sources=((4, 9),), delivered=((2, 7),),
+                  latency_ms=((8.0, 1e3),), latency_max_ms=((9.0, 2e3),))  # 9 ⇝ 5 is no link of the ring
+    assert log.log_link_latency([b, a]) == 1
+    rec.flush()
+    rec.disconnect()
+    ticks, rows, names = _series(tmp_path / "x.rrd", "/links/latency_ms")
+    assert names == ["mean over links", "max over links"]
+    np.testing.assert_array_equal(ticks, [10, 20])
+    np.testing.assert_allclose(rows, [[(3 * 10 + 1 * 50 + 4 * 20) / 8, 60.0], [8.0, 9.0]])
+
+
 def test_recorded_truth_equals_trajectory_npz_and_check_agrees_with_summary(faulted):
     from coordinator._rrd_check import read_recording
 
