@@ -27,6 +27,7 @@ Everything is logged per batch of ticks with `send_columns` (one call per entity
 from __future__ import annotations
 
 import colorsys
+import contextlib
 import hashlib
 import itertools
 import math
@@ -55,7 +56,8 @@ from topology import LinkFaults, build_schedule
 from topology._schedule import MarkovSchedule, ScriptedSchedule
 
 __all__ = ["APP_ID", "RECORDING_SCHEMA", "VIEW_3D", "Recorder", "RunLogger", "TickBatch", "attach_recorder",
-           "blueprint", "has_display", "log_trajectory", "render_png", "rerun_binary", "rerun_executable"]
+           "blueprint", "has_display", "headless_viewer", "log_trajectory", "render_png", "rerun_binary",
+           "rerun_executable"]
 
 APP_ID = "lieswarm"
 RECORDING_SCHEMA = "lieswarm-recording/1"
@@ -835,14 +837,10 @@ def rerun_binary() -> str | None:
     return rerun_executable()
 
 
-def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (1600, 900), time_s: float | None = None,
-               view_name: str | None = None, settle_s: float = 6.0, timeout_s: float = 60.0) -> Path:
-    """Render a recording with the headless viewer (needs a Vulkan driver; Mesa's lavapipe will do).
-
-    `rerun --headless FILE --screenshot-to PNG` shoots before a recording of any size has loaded (an empty 3D
-    view), so the viewer is driven instead: open the file, put the cursor at `time_s` (default: the end),
-    let it settle, screenshot the whole viewer or the view called `view_name`.
-    """
+@contextlib.contextmanager
+def headless_viewer(*, size: tuple[int, int] = (1600, 900), timeout_s: float = 60.0):
+    """A headless Rerun viewer of our own (`rerun --headless`, on a free port; needs a Vulkan driver, Mesa's lavapipe
+    will do), yielding (its ViewerClient, the gRPC URL SDKs stream to). Ended with its process group on exit."""
     import socket
     import subprocess
     import tempfile
@@ -852,11 +850,10 @@ def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (160
     exe = rerun_binary()
     if exe is None:
         raise RuntimeError("the rerun viewer is not installed")
-    rrd, png = Path(rrd).resolve(), Path(png).resolve()
-    png.parent.mkdir(parents=True, exist_ok=True)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
     with tempfile.TemporaryFile() as err:
         proc = subprocess.Popen([exe, "--headless", "--port", str(port), "--window-size", f"{size[0]}x{size[1]}",
                                  "--hide-welcome-screen", "--memory-limit", "25%"], stdin=subprocess.DEVNULL,
@@ -872,25 +869,12 @@ def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (160
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"the headless viewer did not answer within {timeout_s:g} s")
                 try:
-                    client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                    client = ViewerClient.connect(url)
                     client.get_state()
                 except Exception:
                     client = None
-                    time.sleep(0.2)
-            client.open(str(rrd))
-            state = client.get_state()
-            if time_s is None:
-                ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "sim_time"]
-                time_s = max(ends) / 1e9 if ends else None
-            if time_s is not None:
-                client.set_time("sim_time", duration=float(time_s), play_state="paused")
-            time.sleep(settle_s)  # lazily loaded chunks arrive, start-up notifications fade
-            view_id = None
-            if view_name is not None:
-                view_id = next((v.view_id for v in client.get_state().views if v.name == view_name), None)
-                if view_id is None:
-                    raise RuntimeError(f"{rrd}: no view named {view_name!r}")
-            client.save_screenshot(str(png), view_id=view_id)
+                    time.sleep(0.2)  # polling a starting process's port: there is nothing to wait on before it
+            yield client, url
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, 15)  # our own child's process group, nothing else
@@ -899,6 +883,33 @@ def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (160
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, 9)
                     proc.wait()
+
+
+def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (1600, 900), time_s: float | None = None,
+               view_name: str | None = None, settle_s: float = 6.0, timeout_s: float = 60.0) -> Path:
+    """Render a recording with the headless viewer (needs a Vulkan driver; Mesa's lavapipe will do).
+
+    `rerun --headless FILE --screenshot-to PNG` shoots before a recording of any size has loaded (an empty 3D
+    view), so the viewer is driven instead: open the file, put the cursor at `time_s` (default: the end),
+    let it settle, screenshot the whole viewer or the view called `view_name`.
+    """
+    rrd, png = Path(rrd).resolve(), Path(png).resolve()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    with headless_viewer(size=size, timeout_s=timeout_s) as (client, _):
+        client.open(str(rrd))
+        state = client.get_state()
+        if time_s is None:
+            ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "sim_time"]
+            time_s = max(ends) / 1e9 if ends else None
+        if time_s is not None:
+            client.set_time("sim_time", duration=float(time_s), play_state="paused")
+        time.sleep(settle_s)  # lazily loaded chunks arrive, start-up notifications fade
+        view_id = None
+        if view_name is not None:
+            view_id = next((v.view_id for v in client.get_state().views if v.name == view_name), None)
+            if view_id is None:
+                raise RuntimeError(f"{rrd}: no view named {view_name!r}")
+        client.save_screenshot(str(png), view_id=view_id)
     return png
 
 
@@ -909,11 +920,14 @@ def has_display() -> bool:
 
 
 def _stream(path: Path, *, recording_id: str, bp: rrb.Blueprint, view: bool,
-            echo: Callable[[str], None] | None = None, footer: bool = True) -> rr.RecordingStream:
+            echo: Callable[[str], None] | None = None, footer: bool = True,
+            view_url: str | None = None) -> rr.RecordingStream:
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     path.parent.mkdir(parents=True, exist_ok=True)
     sinks: list = [rr.FileSink(str(path), write_footer=footer)]
-    if view:
+    if view_url:  # a viewer (or `rerun --serve-grpc`) already running, here or on another host: no display needed
+        sinks.append(rr.GrpcSink(view_url))
+    elif view:
         if not has_display():
             if echo:
                 echo("--view: no display (DISPLAY / WAYLAND_DISPLAY unset); recording to the file only")
@@ -976,7 +990,7 @@ class Recorder:
     `close()` once the summary is known."""
 
     def __init__(self, node, sc: Scenario, path: str | Path, *, run_id: str, view: bool = False, ghost: bool = True,
-                 echo: Callable[[str], None] | None = None, feed=None) -> None:
+                 echo: Callable[[str], None] | None = None, feed=None, view_url: str | None = None) -> None:
         self.node, self.sc, self.path, self.run_id = node, sc, Path(path), run_id
         self.echo = echo or (lambda _text: None)
         G = sc.lie_group()
@@ -993,7 +1007,7 @@ class Recorder:
         # ~2 MB per 1,000 ticks of 20 agents, a third of the coordinator's growth at 50 Hz). Without it the file is
         # still a complete .rrd, read by `swarm check` and the viewer; `rerun rrd optimize` adds one afterwards.
         self.rec = _stream(self.path, recording_id=run_id, bp=blueprint(sc, ghost=ghost), view=view, echo=self.echo,
-                           footer=False)
+                           footer=False, view_url=view_url)
         self.log = RunLogger(self.rec, sc)
         self.log.log_static(source="run", run_id=run_id)
         stride = max(1, math.ceil(self.n * self.n / _ERROR_PAIRS_PER_TICK))
@@ -1411,10 +1425,12 @@ def _fault_text(f) -> str:
 
 
 def attach_recorder(node, sc: Scenario, path: str | Path, *, run_id: str, view: bool = False, ghost: bool = True,
-                    echo: Callable[[str], None] | None = None, feed=None) -> Recorder | None:
+                    echo: Callable[[str], None] | None = None, feed=None,
+                    view_url: str | None = None) -> Recorder | None:
     """A Recorder on the coordinator's session, or None (with a warning) if it cannot be set up: the run goes on."""
     try:
-        return Recorder(node, sc, path, run_id=run_id, view=view, ghost=ghost, echo=echo, feed=feed)
+        return Recorder(node, sc, path, run_id=run_id, view=view, ghost=ghost, echo=echo, feed=feed,
+                        view_url=view_url)
     except Exception as exc:
         if echo:
             echo(f"recorder: not recording ({type(exc).__name__}: {exc})")

@@ -25,7 +25,7 @@ from coordinator._recorder import END, META, RECORDING_SCHEMA, TRUTH
 from swarm.scenario import Scenario, ScenarioError, decode_scenario
 from swarm.trajectory import Trajectory
 
-__all__ = ["Recording", "RecordingError", "check_recording", "read_recording"]
+__all__ = ["Recording", "RecordingError", "check_recording", "is_rrd", "read_recording"]
 
 _MAGIC = b"RRF2"
 _FILE_HEADER_BYTES = 12  # magic, version, options
@@ -46,6 +46,15 @@ class Recording:
     meta: dict
     complete: bool  # the recorder closed it (end marker written)
     notes: list[str] = field(default_factory=list)
+
+
+def is_rrd(path: str | Path) -> bool:
+    """Whether the file starts as a Rerun recording does (its RRF2 header)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(_MAGIC)) == _MAGIC
+    except OSError:
+        return False
 
 
 def _salvage(path: Path) -> tuple[bytes, int]:

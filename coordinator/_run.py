@@ -32,7 +32,7 @@ from swarm.transport import ZenohOptions, free_tcp_endpoint
 from swarm.wire import SECRET_ENV, new_secret
 from topology._check import survivor_connectivity
 
-__all__ = ["RunResult", "make_run_id", "run_swarm"]
+__all__ = ["RunResult", "check_viewer_url", "make_run_id", "run_swarm"]
 
 EXIT_OK, EXIT_NOT_COORDINATED, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 MAX_WORLD_RESTARTS = 3
@@ -325,7 +325,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
               external: bool = False, show_status: bool = True,
               extra_env: dict | None = None, view: bool = False, ghost: bool = True,
-              record: bool = True, agents_per_process: int = 1) -> RunResult:
+              record: bool = True, agents_per_process: int = 1, view_url: str | None = None) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -333,6 +333,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         raise ValueError(f"--topology: peer or router, not {topology!r}")
     if agents_per_process < 1:
         raise ValueError(f"--agents-per-process: at least 1, got {agents_per_process}")
+    if view_url is not None:
+        check_viewer_url(view_url)
     run_id = run_id or make_run_id(sc)
     out = Path(out_dir) if out_dir else Path("runs") / run_id
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -388,7 +390,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
                 del os.environ["RUST_LOG"]
 
         recorder = attach_recorder(node, sc, out / "recording.rrd", run_id=run_id, view=view, ghost=ghost,
-                                   echo=status.echo, feed=collector)
+                                   echo=status.echo, feed=collector, view_url=view_url)
     # -- end recording
     exit_code = EXIT_OK
     failure = ""
@@ -574,6 +576,17 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     for sig, handler in previous.items():
         signal.signal(sig, handler)
     return RunResult(run_id, out, exit_code, coordinated, summary)
+
+
+def check_viewer_url(url: str) -> str:
+    """A Rerun gRPC URL (`rerun+http://HOST:PORT/proxy`, `rerun+https://…`, `rerun://…`), or a one-line ValueError.
+    Here, not in the recorder: importing rerun before the run sets RUST_LOG would let its file-sink warning out."""
+    from urllib.parse import urlparse
+
+    u = urlparse(url)
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.netloc or u.path != "/proxy":
+        raise ValueError(f"--view-url {url!r}: a Rerun gRPC URL like rerun+http://127.0.0.1:9876/proxy")
+    return url
 
 
 def _describe_fault(f) -> str:

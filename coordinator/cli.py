@@ -190,7 +190,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
                            topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
                            view=args.view, ghost=not args.no_ghost, external=args.external,
-                           agents_per_process=args.agents_per_process)
+                           agents_per_process=args.agents_per_process, view_url=args.view_url)
     except ValueError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return 2
@@ -218,10 +218,14 @@ def _cmd_view(args: argparse.Namespace) -> int:
     import subprocess
 
     from coordinator._recorder import has_display, render_png, rerun_executable
+    from coordinator._rrd_check import is_rrd
 
     path = _recording_path(args.run)
     if not path.is_file():
         print(f"swarm view: no recording at {path}", file=sys.stderr)
+        return 2
+    if not is_rrd(path):
+        print(f"swarm view: {path} is not a Rerun recording (no RRF2 header)", file=sys.stderr)
         return 2
     if args.screenshot:
         try:
@@ -342,6 +346,9 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--agents-per-process", type=int, default=1, metavar="M",
                    help="host M agents in each agent process (`swarm agent --ids`; default 1: one process each)")
     s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
+    s.add_argument("--view-url", metavar="URL",
+                   help="stream the live run to a Rerun viewer or gRPC server already listening there instead, e.g. "
+                        "rerun+http://127.0.0.1:9876/proxy (`rerun --serve-grpc` on a host without a display)")
     s.add_argument("--no-ghost", action="store_true",
                    help="do not draw the reference run of the same scenario as a faint ghost")
     s.set_defaults(func=_cmd_run)

@@ -501,3 +501,62 @@ def test_headless_render_of_a_real_recording_is_not_blank(faulted, tmp_path):
     for rgb in ((31, 119, 180), (255, 127, 14)):
         near = np.abs(img - np.asarray(rgb, dtype=float)).max(axis=-1) < 30
         assert near.sum() > 20, f"no pixel of agent colour {rgb}"
+
+
+def _not_blank(png: Path) -> np.ndarray:
+    from PIL import Image
+
+    img = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    assert len(np.unique(img.reshape(-1, 3).astype(np.uint8), axis=0)) > 50, "a flat fill"
+    assert img.std() > 3.0
+    return img
+
+
+@pytest.mark.skipif(bool(_vulkan_missing()), reason=_vulkan_missing() or "vulkan present")
+def test_swarm_view_screenshot_renders_a_run_directory(faulted, tmp_path):
+    """`swarm view RUN --screenshot PNG`: the whole viewer (3D view, graph, plots), headless, at a chosen time."""
+    _, out, _ = faulted
+    png = tmp_path / "view.png"
+    proc = _swarm(tmp_path, "view", str(out), "--screenshot", str(png), "--at", "1.0")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"wrote {png}", proc.stdout + proc.stderr
+    img = _not_blank(png)
+    for rgb in ((31, 119, 180), (255, 127, 14)):  # agents 0 and 1, in the 3D view and the graph view
+        assert (np.abs(img - np.asarray(rgb, dtype=float)).max(axis=-1) < 30).sum() > 20, f"no pixel of {rgb}"
+
+
+def test_swarm_view_of_a_bad_run_is_a_one_line_error(tmp_path):
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording at all")
+    shot = ("--screenshot", str(tmp_path / "x.png"))
+    empty = tmp_path / "empty-run"
+    empty.mkdir()
+    for run, extra, why in ((tmp_path / "nowhere", (), "no recording at"),
+                            (empty, shot, f"no recording at {empty / 'recording.rrd'}"),
+                            ("no-such-run-id", (), "no recording at runs/no-such-run-id/recording.rrd"),
+                            (junk, shot, "is not a Rerun recording")):
+        proc = _swarm(tmp_path, "view", str(run), *extra)
+        assert proc.returncode == 2 and why in proc.stderr, (run, extra, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.skipif(bool(_vulkan_missing()), reason=_vulkan_missing() or "vulkan present")
+def test_live_stream_reaches_a_headless_viewer(tmp_path):
+    """`swarm run --view-url URL` streams the live run, blueprint included, to a viewer already listening (here our
+    own headless one: `--view` itself spawns a windowed viewer, which needs a display)."""
+    from coordinator._recorder import VIEW_3D, headless_viewer
+
+    sc = _sc(duration_s=1.0)
+    with headless_viewer(size=(800, 500)) as (client, url):
+        proc, _ = R.run(sc, tmp_path, "--view-url", url, "--no-ghost", "--run-id", "view-live")
+        assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1 s: coordinated or not, it is streamed
+        assert "WARN" not in proc.stderr, proc.stderr
+        state = client.get_state()
+        live = [r for r in state.recordings if r.store_id.endswith(":view-live")]
+        assert len(live) == 1, state.recordings
+        ticks = {tl.name: tl for tl in live[0].timelines}["tick"]
+        assert ticks.start == 0 and ticks.end >= sc.n_steps - 1  # every tick reached the viewer
+        assert VIEW_3D in {v.name for v in state.views}
+    bad = _swarm(tmp_path, "run", str(R.write(sc, tmp_path)), "--view-url", "http://127.0.0.1:9876")
+    assert bad.returncode == 2 and "--view-url" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
