@@ -1401,7 +1401,10 @@ class Recorder:
                 "writer_cpu_s": round(self.flush_cpu_s, 4), "cpu_per_tick_us": round(1e6 * cpu_s / n_ticks, 1),
                 "ghost_wall_s": round(self.ghost_wall_s, 3),
                 "late_messages": self.late_messages, "reconciled_ticks": self.reconciled,
-                "link_reports": self.link_reports_heard, "link_entries_unknown": self.link_entries_unknown}
+                "link_reports": self.link_reports_heard, "link_entries_unknown": self.link_entries_unknown,
+                # only the recorder hears links/*: its decoder's rejections are reported here, per key and reason
+                "link_reports_rejected": {f"{key} [{why}]": c
+                                          for (key, why), c in self.channels["links"].rejected.items()}}
 
 
 def _summary_verdict(summary: dict) -> str:

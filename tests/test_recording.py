@@ -253,6 +253,7 @@ def test_per_link_latency_is_the_receivers_and_includes_the_channel_delay(faulte
     assert medians.pop((2, 3)) >= DELAY_MS
     assert max(medians.values()) < DELAY_MS  # no other link is delayed by the channel model
     assert summary["recorder"]["link_reports"] >= sc.n_agents and summary["recorder"]["link_entries_unknown"] == 0
+    assert summary["recorder"]["link_reports_rejected"] == {}
     # the coordinator-side latency of each sender's states is kept apart from the links'
     _, to_rec, names = _series(path, "/links/to_recorder_ms")
     assert names == [f"agent {k}" for k in range(sc.n_agents)] and np.all(to_rec >= 0)
