@@ -7,14 +7,17 @@ import re
 import subprocess
 import threading
 
+import msgspec
 import numpy as np
 
+from swarm._scenario import ChannelSpec, LinkOverrideSpec
 from swarm.transport import ZenohOptions, open_session
 from swarm.wire import Keys, channels_for
 from tests import _runs as R
 from tests.test_runtime import _Lines, _spawn
 
 SEED = 20261213
+DELAY_MS = 50.0
 
 
 def _swarm(tmp_path, *args) -> subprocess.CompletedProcess:
@@ -53,6 +56,9 @@ class _Ticks:
 def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_path):
     # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
+    # 3 ⇝ 2, away from the links judged below, is delayed by the channel model: its latency as agent 2 saw it
+    sc = msgspec.structs.replace(sc, channel=ChannelSpec(links=[LinkOverrideSpec(edge=(3, 2), delay_ms=DELAY_MS,
+                                                                                 delay_dist="constant")]))
     proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test")
     lines = _Lines(proc)
     ticks = None
@@ -97,10 +103,14 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
     assert at[f"agent/1: fault: healed 0→1 from tick {y}"] == (y, "WARN")
     requested = [tick for tick, level, text in events if text == "live fault requested: fail 0→1" and level == "WARN"]
     assert len(requested) == 1 and abs(requested[0] - x) <= round(0.5 / sc.dt_s), (requested, x)
-    # single agents in realtime report their in-links' latency too
+    # single agents in realtime report their in-links' latency too, the channel model's delay included
     latency = R.rrd_link_latency(out / "recording.rrd")
     assert {k for _, k in latency} == set(range(sc.n_agents))
     assert all(np.isfinite(v).all() and (v >= 0).all() for v in latency.values())
+    delayed = latency.pop((3, 2))
+    others = np.median(np.concatenate(list(latency.values())))
+    print(f"latency of 3→2 (delayed {DELAY_MS:g} ms): median {np.median(delayed):.1f} ms; other links {others:.1f} ms")
+    assert (delayed >= DELAY_MS).all() and np.median(delayed) > others
 
 
 def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tmp_path):
