@@ -12,7 +12,14 @@ import zenoh
 
 from swarm._scenario import Scenario
 from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, run_secret
-from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, declare_token, open_session
+from swarm.transport import (
+    LivelinessWatcher,
+    ZenohOptions,
+    close_session,
+    declare_publisher,
+    declare_token,
+    open_session,
+)
 
 __all__ = ["Node", "wall_ns"]
 
@@ -116,7 +123,7 @@ class Node:
     def close(self) -> None:
         self.leave()
         self._watcher.close()
-        self.session.close()
+        close_session(self.session)
 
     def __enter__(self):
         return self

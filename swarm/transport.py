@@ -28,6 +28,7 @@ import atexit
 import contextlib
 import json
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -42,6 +43,7 @@ __all__ = [
     "SequenceTracker",
     "ZenohOptions",
     "add_cli_args",
+    "close_session",
     "declare_publisher",
     "declare_token",
     "free_tcp_endpoint",
@@ -141,6 +143,13 @@ class ZenohOptions:
 add_cli_args = ZenohOptions.add_cli_args
 
 
+_HANDSHAKE_TIMEOUT_MS = 60_000
+_ACCEPT_PENDING = 1024
+# zenoh's own values of the settings above: a config file that changed one keeps its choice
+_ZENOH_DEFAULTS = {"transport/unicast/open_timeout": 10_000, "transport/unicast/accept_timeout": 10_000,
+                   "transport/unicast/accept_pending": 100}
+
+
 def to_config(opts: ZenohOptions) -> zenoh.Config:
     """Build a :class:`zenoh.Config`; zenoh validates keys strictly and raises ``ZError``."""
     conf: dict[str, Any] = {
@@ -158,6 +167,12 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
     if opts.mode == "peer" and opts.gossip_scouting:
         # zenoh 1.x wants a list here; the "router|peer" string form from older docs is rejected.
         conf["scouting"]["gossip"]["autoconnect"] = {"peer": ["router", "peer"]}
+    # A handshake not done in zenoh's default 10 s is abandoned, and a peer gossip told about is not dialled again:
+    # when a hundred processes start at once on a loaded host the mesh stayed incomplete for minutes (a bare
+    # zenoh probe, 100 peers, load ~50: 87 of 101 saw every token after 120 s; with 60 s, all 101 within 20 s).
+    # accept_pending: a hundred peers can dial one seed at the same moment (zenoh's default allows 100).
+    conf["transport"] = {"unicast": {"open_timeout": _HANDSHAKE_TIMEOUT_MS, "accept_timeout": _HANDSHAKE_TIMEOUT_MS,
+                                     "accept_pending": _ACCEPT_PENDING}}
     # zenoh's default back-off (1 s doubling to 4 s) turns a few ms of start-up skew
     # between a process and its seed/router into seconds of delay.
     conf["connect"]["retry"] = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
@@ -172,6 +187,8 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
         if not opts.connect:
             conf.pop("connect")
         for key, value in _flatten(conf):
+            if key in _ZENOH_DEFAULTS and json.loads(config.get_json(key)) != _ZENOH_DEFAULTS[key]:
+                continue  # the file set it on purpose
             config.insert_json5(key, json.dumps(value))
     for key, value in opts.extra.items():
         config.insert_json5(key, json.dumps(value))
@@ -205,12 +222,27 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 _open_sessions: list[zenoh.Session] = []
 
 
+def close_session(session: zenoh.Session) -> bool:
+    """Close a session; False (and one line on stderr) when zenoh's close timed out.
+
+    close() raises "close operation timed out" when RX is wedged on a full FIFO handler, or when a hundred
+    processes of a swarm close at once on a loaded host; the process is ending either way, and a traceback there
+    would turn a clean stop into a failed child.
+    """
+    if session.is_closed():
+        return True
+    try:
+        session.close()
+    except zenoh.ZError as exc:
+        print(f"zenoh: closing the session: {exc}".split(" at /")[0], file=sys.stderr)
+        return False
+    return True
+
+
 def _close_open_sessions() -> None:
     for session in _open_sessions:
-        if not session.is_closed():
-            # close() raises "close operation timed out" when RX is wedged on a full FIFO
-            # handler; keep going so the remaining sessions still get closed.
-            with contextlib.suppress(zenoh.ZError):
+        with contextlib.suppress(zenoh.ZError):  # keep going so the remaining sessions still get closed
+            if not session.is_closed():
                 session.close()
     _open_sessions.clear()
 

@@ -104,6 +104,19 @@ def test_to_config_defaults_extra_and_timestamping() -> None:
     assert _get(conf, "transport/link/tx/lease") == 3000
 
 
+def test_handshakes_wait_for_a_loaded_host_unless_a_config_file_chose_otherwise(tmp_path: Path) -> None:
+    # zenoh's 10 s handshake timeout left a 100-peer mesh incomplete for minutes on a loaded 2-core host
+    conf = to_config(ZenohOptions(connect=["tcp/127.0.0.1:7000"]))
+    assert _get(conf, "transport/unicast/open_timeout") == 60_000
+    assert _get(conf, "transport/unicast/accept_timeout") == 60_000
+    assert _get(conf, "transport/unicast/accept_pending") == 1024
+    site = tmp_path / "site.json5"
+    site.write_text('{mode: "peer", transport: {unicast: {open_timeout: 5000}}}')
+    conf = to_config(ZenohOptions(config_file=str(site)))
+    assert _get(conf, "transport/unicast/open_timeout") == 5000  # the site's choice stays
+    assert _get(conf, "transport/unicast/accept_timeout") == 60_000
+
+
 def test_to_config_rejects_bad_extra_keys() -> None:
     with pytest.raises(zenoh.ZError):
         to_config(ZenohOptions(extra={"scouting/gossipx": {}}))
