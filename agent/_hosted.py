@@ -30,7 +30,15 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import ZenohOptions, declare_publisher, declare_token
 from swarm.wire import SCHEMA_VERSION, CmdBatch, StateBatch, flat, format_block
-from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, needs_channel, receive
+from topology import (
+    LinkFaults,
+    apply_live_fault,
+    build_in_links,
+    build_schedule,
+    is_fresh,
+    needs_channel,
+    receive,
+)
 
 __all__ = ["HostedAgents", "parse_ids"]
 
@@ -449,7 +457,6 @@ class HostedAgents(Node):
     def run_realtime(self) -> None:
         sc = self.scenario
         rt, period = sc.runtime, sc.dt_s
-        max_age_ticks = rt.neighbour_timeout_s / sc.dt_s
         next_t = time.monotonic()
         last_tick = -1
         while not self.stopped.is_set():
@@ -481,10 +488,8 @@ class HostedAgents(Node):
                 dead = np.zeros(sc.n_agents, dtype=bool)
                 dead[list(self._dead)] = True
                 if self.perfect:
-                    # fresh: received recently AND recent in sim time (after a stall, queued old states arrive
-                    # all at once and look new by their receive time)
-                    fresh = ((now - self._rx_ns) / 1e9 <= rt.neighbour_timeout_s) \
-                        & (tick - self._tick_j <= max_age_ticks) & (self._tick_j >= 0) & ~dead
+                    fresh = is_fresh(now, self._rx_ns, tick, self._tick_j, timeout_s=rt.neighbour_timeout_s,
+                                     dt_s=period) & (self._tick_j >= 0) & ~dead
                     usable = up[fresh[up[:, 0]]]
                     heard = self._tick_j >= 0
                     stale = up[~fresh[up[:, 0]] & ~dead[up[:, 0]] & heard[up[:, 0]]]
@@ -523,7 +528,6 @@ class HostedAgents(Node):
     def _fresh_by_link(self, agents, g, tick, up, latest, dead, now) -> dict:
         """Realtime channel path: per hosted agent, the fresh states its links hold (as `_step_realtime`)."""
         G, sc, rt = self.group, self.scenario, self.scenario.runtime
-        max_age_ticks = rt.neighbour_timeout_s / sc.dt_s
         up_set = {(int(j), int(k)) for j, k in up}
         out = {}
         for i, k in enumerate(agents.tolist()):
@@ -534,7 +538,7 @@ class HostedAgents(Node):
                 if got is None or (j, k) not in up_set or dead[j]:
                     continue
                 (g_j, aux_j, xi_j), t_j, _, t_rx = got
-                if not ((now - t_rx) / 1e9 <= rt.neighbour_timeout_s and tick - t_j <= max_age_ticks):
+                if not is_fresh(now, t_rx, tick, t_j, timeout_s=rt.neighbour_timeout_s, dt_s=sc.dt_s):
                     self.agent_counters[k]["neighbour states too old"] += 1
                     continue
                 if sc.channel.compensate_delay and tick > t_j:

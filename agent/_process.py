@@ -21,7 +21,7 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
 from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat, parse_block
-from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, receive
+from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, is_fresh, receive
 
 __all__ = ["AgentProcess", "run_agent"]
 
@@ -314,14 +314,11 @@ class AgentProcess(Node):
             self._publish_state(pose)
             now = wall_ns()
             up = self._up(pose.tick)
-            # Fresh: received recently AND recent in sim time. The second matters after a stall, when a
-            # neighbour's queued old states arrive all at once and look new by their receive time.
-            max_age_ticks = rt.neighbour_timeout_s / self.scenario.dt_s
             fresh, too_old = [], 0
             for j, (st, t_rx) in sorted(latest.items()):
                 if j not in up or j in self._dead:
                     continue
-                if (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and pose.tick - st.tick <= max_age_ticks:
+                if is_fresh(now, t_rx, pose.tick, st.tick, timeout_s=rt.neighbour_timeout_s, dt_s=period):
                     fresh.append(st)
                 else:
                     too_old += 1

@@ -145,3 +145,18 @@ def test_a_lossless_link_decides_as_the_full_draw_would():
             assert d.delivered and d.reason is None
             assert d.delay_s == model._delay_s(i)
             assert uniform(1234, 2, 5, i, 1) >= params.loss  # what the skipped draw would have decided
+
+
+def test_realtime_freshness_is_one_rule_for_single_and_hosted_agents():
+    from topology import is_fresh
+
+    kw = {"timeout_s": 0.25, "dt_s": 0.05}  # 0.25 s = 5 ticks
+    now = 10_000_000_000
+    assert is_fresh(now, now - 200_000_000, 100, 96, **kw)
+    assert not is_fresh(now, now - 300_000_000, 100, 99, **kw)  # heard too long ago
+    # after a stall, an old state that only just arrived is still old in sim time
+    assert not is_fresh(now, now, 100, 94, **kw)
+    # a hosted block judges every link at once, with the same answers
+    rx = np.array([now - 200_000_000, now - 300_000_000, now])
+    st = np.array([96, 99, 94])
+    np.testing.assert_array_equal(is_fresh(now, rx, 100, st, **kw), [True, False, False])

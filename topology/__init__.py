@@ -12,7 +12,7 @@ from topology._graphs import (
     symmetrise,
     to_adjacency,
 )
-from topology._link import InLink, build_in_links, channel_seed, link_params, needs_channel, receive
+from topology._link import InLink, build_in_links, channel_seed, is_fresh, link_params, needs_channel, receive
 from topology._live import apply_live_fault
 from topology._schedule import (
     FixedSchedule,
@@ -43,6 +43,7 @@ __all__ = [
     "build_schedule",
     "channel_seed",
     "complete",
+    "is_fresh",
     "link_params",
     "needs_channel",
     "path",

@@ -20,7 +20,7 @@ from typing import Any
 
 from topology._channel import LinkModel, LinkParams
 
-__all__ = ["InLink", "build_in_links", "channel_seed", "link_params", "needs_channel", "receive"]
+__all__ = ["InLink", "build_in_links", "channel_seed", "is_fresh", "link_params", "needs_channel", "receive"]
 
 
 def link_params(spec) -> LinkParams:
@@ -103,6 +103,13 @@ def needs_channel(sc) -> bool:
     ch = sc.channel
     return (not link_params(ch).perfect or any(not link_params(link).perfect for link in ch.links)
             or ch.compensate_delay or sc.graph.kind == "range")
+
+
+def is_fresh(now_ns, rx_ns, tick, state_tick, *, timeout_s: float, dt_s: float):
+    """Realtime: may a neighbour's latest state be used at `tick`? Received within `timeout_s` AND no more than
+    `timeout_s` old in sim time — after a stall a neighbour's queued old states arrive all at once and look new by
+    their receive time. Scalars or arrays (a hosted block judges all its links at once)."""
+    return ((now_ns - rx_ns) / 1e9 <= timeout_s) & (tick - state_tick <= timeout_s / dt_s)
 
 
 def receive(group, links: list[InLink], tick: int, g_k, *, dt_s: float, radius_m: float | None,
