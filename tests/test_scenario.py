@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -10,6 +11,7 @@ import pytest
 
 from swarm.scenario import Scenario, ScenarioError, builtin_scenarios, decode_scenario, initial_state, load_scenario
 from swarm.trajectory import Trajectory
+from tests import _runs as R
 
 BASE = """
 name = "t"
@@ -140,3 +142,65 @@ def test_cli_reports_scenario_errors_in_one_line(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "speed" in proc.stderr
+
+
+def _cli(*args: str, cwd) -> subprocess.CompletedProcess:
+    return subprocess.run(R.swarm_cmd(*args), capture_output=True, text=True, timeout=120, cwd=cwd, env=R.env(cwd))
+
+
+def test_cli_scenarios_lists_every_builtin(tmp_path):
+    proc = _cli("scenarios", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == len(builtin_scenarios())
+    for line, name in zip(lines, builtin_scenarios(), strict=True):
+        sc = load_scenario(name)
+        assert line.split()[:5] == [name, sc.group, sc.law, str(sc.n_agents), sc.graph.kind], line
+        assert sc.description and line.endswith(sc.description)
+
+
+def test_cli_reference_by_builtin_name_prints_the_convergence_table(tmp_path):
+    """A bare name (no such file in the working directory) runs the built-in; the table printed is the npz's."""
+    from swarm import metrics as M
+
+    out = tmp_path / "out"
+    proc = _cli("reference", "lic-se2-ring", "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # 0: coordinated
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("lic-se2-ring: lic on SE2")
+    assert lines[1].split() == ["metric", "E(0)", "E(end)", "t(1e-02)", "s", "t(1e-03)", "s", "rate", "1/s"]
+    rows = {line.split()[0]: line.split() for line in lines[3:] if line.startswith("E_")}
+    assert set(rows) == {"E_RIC", "E_LIC", "E_TC", "E_eta_r"}
+    assert any(line.startswith("COORDINATED: E_LIC < 0.001 from t = ") for line in lines)
+    sc = load_scenario("lic-se2-ring")
+    tr = Trajectory.load(out / "trajectory.npz")
+    assert tr.g.shape[:2] == (sc.n_steps, sc.n_agents) and tr.law == "lic"
+    e_lic = M.e_lic(sc.lie_group(), tr.g, tr.xi)
+    assert float(rows["E_LIC"][1]) == pytest.approx(e_lic[0], rel=1e-3)
+    assert float(rows["E_LIC"][2]) == pytest.approx(e_lic[-1], rel=1e-3)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "lic-se2-ring" and summary["convergence"]["coordinated"] is True
+
+
+PURE_CORE = ["swarm.lie", "swarm.laws", "swarm.metrics", "swarm.scenario", "swarm.wire", "swarm.report",
+             "swarm.trajectory", "topology", "sim_world"]
+
+
+def _foreign_modules(imports: list[str]) -> list[str]:
+    """zenoh / rerun modules loaded by a fresh interpreter after `imports` and a short reference run."""
+    code = "\n".join([
+        "import sys", *(f"import {m}" for m in imports),
+        "from sim_world import run_reference",
+        "from swarm.scenario import load_scenario",
+        "run_reference(load_scenario('se2-steering-switch', duration_s=0.05))",
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('zenoh', 'rerun', 'rerun_bindings')))",
+    ])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=R.ROOT)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().replace("'", '"'))
+
+
+def test_pure_numpy_core_imports_neither_zenoh_nor_rerun():
+    assert _foreign_modules(PURE_CORE) == []
+    # the probe sees the transport shell's import: the check above could fail
+    assert "zenoh" in _foreign_modules([*PURE_CORE, "swarm.transport"])
