@@ -9,8 +9,28 @@ import pytest
 from sim_world import run_reference
 from swarm import metrics as M
 from swarm.report import convergence_report
-from swarm.scenario import BurstSpec, ChannelSpec, EventSpec, GraphSpec, Scenario, ScheduleSpec, load_scenario
-from topology import InLink, LinkFaults, LinkModel, LinkParams, build_schedule
+from swarm.scenario import (
+    BurstSpec,
+    ChannelSpec,
+    EventSpec,
+    GraphSpec,
+    InitSpec,
+    Scenario,
+    ScheduleSpec,
+    load_scenario,
+)
+from topology import (
+    InLink,
+    LinkFaults,
+    LinkModel,
+    LinkParams,
+    base_edges,
+    build_schedule,
+    complete,
+    path,
+    random_directed,
+    to_adjacency,
+)
 from topology._check import survivor_connectivity
 
 SEED = 20261213
@@ -89,6 +109,50 @@ def test_inlink_delays_by_ticks_uses_each_message_once_and_discards_late_arrival
 def base(**kw) -> Scenario:
     return Scenario(name="t", group="SE2", law="se2_steering", n_agents=6, duration_s=kw.pop("duration_s", 20.0),
                     seed=SEED, **kw)
+
+
+def _roots(edges, n) -> list[int]:
+    """Agents from which every other agent is reachable along j ⇝ k (one snapshot)."""
+    return M.uniform_connectivity(to_adjacency(edges, n)[None], dt_s=1.0, window_s=1.0, delta_s=1.0).common_roots
+
+
+def _edge_set(edges) -> set[tuple[int, int]]:
+    return {(int(j), int(k)) for j, k in edges}
+
+
+def test_path_graph_is_a_chain_and_its_directed_form_a_tree_rooted_at_0():
+    n = 7
+    assert _edge_set(path(n, directed=True)) == {(k, k + 1) for k in range(n - 1)}
+    assert _edge_set(path(n)) == {(k, k + 1) for k in range(n - 1)} | {(k + 1, k) for k in range(n - 1)}
+    directed = path(n, directed=True)
+    # a rooted spanning tree: n − 1 links, every agent but the root hears exactly one, all reachable from 0
+    assert len(directed) == n - 1
+    assert np.array_equal(np.bincount(directed[:, 1], minlength=n), [0] + [1] * (n - 1))
+    assert _roots(directed, n) == [0]
+    assert _roots(path(n), n) == list(range(n))
+    assert len(path(1)) == 0 and _edge_set(path(2, directed=True)) == {(0, 1)}
+
+
+def test_random_directed_is_seeded_loop_free_and_has_density_p():
+    n, p = 40, 0.3
+
+    def draw(seed):
+        return random_directed(n, p=p, rng=np.random.default_rng(seed))
+
+    a = draw(SEED)
+    assert np.array_equal(a, draw(SEED)) and not np.array_equal(a, draw(SEED + 1))
+    assert len(a) and np.all(a[:, 0] != a[:, 1]) and len(_edge_set(a)) == len(a)
+    assert len(a) / (n * (n - 1)) == pytest.approx(p, abs=0.03)
+    assert _edge_set(a) != _edge_set(a[:, ::-1])  # directed: j ⇝ k does not bring k ⇝ j
+    assert len(random_directed(n, p=0.0, rng=np.random.default_rng(SEED))) == 0
+    assert _edge_set(random_directed(5, p=1.0, rng=np.random.default_rng(SEED))) == _edge_set(complete(5))
+    # through a scenario: graph.seed, else the scenario seed, picks the graph; the other streams do not move it
+    sc = base(graph=GraphSpec(kind="random", p=p))
+    e = base_edges(sc)
+    assert np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p), init=InitSpec(position_scale=1.0))))
+    assert np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p, seed=SEED))))
+    assert not np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p, seed=SEED + 1))))
+    assert np.array_equal(build_schedule(sc).edges_at(123, dt_s=sc.dt_s), e)
 
 
 def test_markov_links_have_the_requested_mean_up_and_down_times():
