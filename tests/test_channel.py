@@ -205,14 +205,34 @@ def test_uniformly_connected_under_bursty_loss_and_delay_still_coordinates():
     assert rep.coordinated
 
 
-def test_delay_compensation_is_exact_for_a_known_velocity():
-    """With a constant 50 ms delay and the neighbours' last applied velocity, the predicted pose is the true one
-    once velocities are steady: compensation removes the delay's bias in λ_jk."""
-    sc = load_scenario("lic-se2-ring", duration_s=30.0)
-    lagged = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0))
-    comp = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0, compensate_delay=True))
-    G = sc.lie_group()
-    e = {name: M.e_lic(G, r.g[-1:], r.xi[-1:])[0] for name, r in (("lagged", run_reference(lagged)),
-                                                                 ("compensated", run_reference(comp)))}
-    print(e)
-    assert e["compensated"] < 1e-6
+def test_delay_compensation_predicts_the_neighbour_pose_from_its_stamped_velocity():
+    """receive(compensate_delay=True) forms λ_jk = g_k⁻¹·g_j·exp(d·ξ_j) from j's tick-0 state read at tick 3,
+    d = 3 dt its age; without compensation λ_jk = g_k⁻¹·g_j, the pose j had when it sent."""
+    from swarm.lie import SE3
+    from topology import receive
+
+    rng = np.random.default_rng(SEED)
+    dt = 0.01
+    g_j, g_k = SE3.random(rng, (2,), position_scale=2.0)
+    xi_j = np.array([1.0, -0.4, 0.2, 0.3, -0.8, 1.5])
+    aux_j = rng.standard_normal(6)
+    got = {}
+    for compensate in (False, True):
+        link = InLink(LinkModel(LinkParams(delay_ms=25.0), SEED, 0, 1), dt)  # arrives 3 ticks after it was sent
+        link.offer(0, (g_j, aux_j, xi_j), up=True)
+        assert receive(SE3, [link], 2, g_k, dt_s=dt, radius_m=None, compensate_delay=compensate)[0] == []
+        sources, lam, aux = receive(SE3, [link], 3, g_k, dt_s=dt, radius_m=None, compensate_delay=compensate)
+        assert sources == [0] and lam.shape == (1, 4, 4)
+        np.testing.assert_array_equal(aux[0], aux_j)
+        got[compensate] = lam[0]
+    np.testing.assert_allclose(got[False], SE3.inverse(g_k) @ g_j, atol=1e-14)
+    np.testing.assert_allclose(got[True], SE3.inverse(g_k) @ g_j @ SE3.exp(3 * dt * xi_j), atol=1e-14)
+    # the prediction is j's true pose now if j kept ξ_j over the delay, as the world integrates it
+    np.testing.assert_allclose(got[True], SE3.inverse(g_k) @ (g_j @ SE3.exp(dt * xi_j) @ SE3.exp(dt * xi_j)
+                                                              @ SE3.exp(dt * xi_j)), atol=1e-12)
+    assert np.max(np.abs(got[True] - got[False])) > 1e-2
+    # an undelayed message is used as sent
+    link = InLink(LinkModel(LinkParams(), SEED, 0, 1), dt)
+    link.offer(5, (g_j, aux_j, xi_j), up=True)
+    _, lam, _ = receive(SE3, [link], 5, g_k, dt_s=dt, radius_m=None, compensate_delay=True)
+    np.testing.assert_allclose(lam[0], SE3.inverse(g_k) @ g_j, atol=1e-14)
