@@ -10,7 +10,7 @@ from sim_world import run_reference
 from swarm import metrics as M
 from swarm.lie import SO3
 from swarm.report import convergence_report
-from swarm.scenario import GraphSpec, InitSpec, Scenario, load_scenario
+from swarm.scenario import ActuationSpec, GainsSpec, GraphSpec, InitSpec, Scenario, load_scenario
 from topology import base_edges, symmetrise, to_adjacency
 
 SEED = 20261213
@@ -92,6 +92,41 @@ def test_so3_underactuated_variants_converge(name):
     rep = convergence_report(sc, tr)
     print(rep.text)
     assert rep.coordinated
+
+
+# §5 for an (a, B) that is not steering: SO(3) turning about any axis of a tilted body plane, never about its
+# normal n = (1, −1, 0)/√2. a = 0, B orthonormal; (η − Π_C η)·[η, Π_C η] = (η − Π_C η)·(η × Π_C η) = 0 (Theorem 3's
+# assumption, with equality) and O_C = {Q ξ : ξ ∈ C} = R³ is convex, so η_k(0) ∈ C suffices (SPEC.md A.2 (6)).
+_TILTED_PLANE = ActuationSpec(a=[0.0, 0.0, 0.0], B=[[0.5 ** 0.5, 0.0], [0.5 ** 0.5, 0.0], [0.0, 1.0]])
+
+
+@pytest.mark.parametrize("graph", ["ring", "complete"])
+def test_section5_underactuated_lic_for_a_tilted_plane_on_so3(graph):
+    rng = np.random.default_rng(SEED)
+    poses = SO3.exp(0.8 * rng.standard_normal((6, 3)))  # attitudes spread about one, so η^r does not average out
+    init = InitSpec(poses=poses.tolist(), aux_mean=[0.8, 0.8, 0.6], aux_spread=0.3)
+
+    def run(k_p):
+        sc = make("SO3", "lic_underactuated", graph=graph, duration_s=16.0, seed=5, actuation=_TILTED_PLANE,
+                  gains=GainsSpec(k_p=k_p), init=init)
+        return sc, run_reference(sc)
+
+    sc, tr = run(2.0)
+    law = sc.build_law()
+    act = law.actuation
+    eta = rng.standard_normal((200, 3))
+    assert np.max(np.abs(np.einsum("ni,ni->n", eta - act.project(eta), SO3.bracket(eta, act.project(eta))))) < 1e-12
+    assert np.max(act.residual(tr.xi)) < 1e-12  # every commanded ω lies in a + span(B)
+    assert np.max(np.abs(tr.xi @ np.array([0.5 ** 0.5, -(0.5 ** 0.5), 0.0]))) < 1e-12  # never about the normal
+    rep = convergence_report(sc, tr)
+    print(rep.text)
+    assert rep.coordinated and rep.target == "E_LIC"
+    assert M.lyapunov_vk(tr.aux[-1], act.a, act.B).max() < 1e-6  # each η_k ends in C: it can fly the common η^r
+    # the alignment is the law's position term: without it (k_p = 0) η^r still agree but ξ^r do not
+    sc0, tr0 = run(0.0)
+    rep0 = convergence_report(sc0, tr0)
+    assert M.eta_disagreement_right(SO3, tr0.g[-1:], tr0.aux[-1:])[0] < 1e-4
+    assert not rep0.coordinated and M.e_lic(SO3, tr0.g[-1:], tr0.xi[-1:])[0] > 0.1
 
 
 def test_se3_helical_reaches_lic_on_the_predicted_helix():
