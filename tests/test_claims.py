@@ -83,9 +83,20 @@ def test_proposition4_tc_from_random_starts(graph, seed):
     assert e[-1] < 1e-4
 
 
-@pytest.mark.parametrize("name", ["so3-underactuated-a-ring", "so3-underactuated-b-ring"])
-def test_so3_underactuated_variants_converge(name):
-    sc = load_scenario(name)
+# Run lengths: the built-in 120 s on the ring; elsewhere ~1.2–1.4× the t_ε measured with these seeds (a: complete
+# 36.8 s, tree 84.0 s; b: complete 38.4 s, tree 50.8 s); the four runs add ~7 s of test on a loaded 2-core host.
+_SO3_UNDERACTUATED_RUN_S = {("a", "complete"): 50.0, ("a", "tree"): 100.0, ("b", "complete"): 50.0,
+                            ("b", "tree"): 70.0}
+
+
+@pytest.mark.parametrize("graph", ["ring", "complete", "tree"])
+@pytest.mark.parametrize("variant", ["a", "b"])
+def test_so3_underactuated_variants_converge(variant, graph):
+    """(5a) ω = u1e1 + u2e2 and (5b) ω = e1 + u2e2 reach TC on every fixed undirected graph of the claims."""
+    sc = load_scenario(f"so3-underactuated-{variant}-ring")
+    if graph != "ring":
+        sc = msgspec.structs.replace(sc, graph=GraphSpec(kind=graph),
+                                     duration_s=_SO3_UNDERACTUATED_RUN_S[variant, graph])
     tr = run_reference(sc)
     law = sc.build_law()
     assert np.max(law.actuation.residual(tr.xi)) < 1e-12  # every applied ω was admissible
