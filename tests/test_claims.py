@@ -219,11 +219,13 @@ def test_global_left_translation_leaves_relative_trajectories_unchanged(name):
 
 
 @pytest.mark.parametrize("name", ["lic-so3-switch", "se2-steering-switch", "se3-steering-linear-switch",
-                                  "lic-underactuated-se2-switch"])
+                                  "lic-underactuated-se2-switch", "ric-se3-ring"])
 def test_uniformly_connected_switching_digraph_coordinates(name):
     """No snapshot has a rooted spanning tree, the schedule is uniformly connected (T = 3, δ = 1): the
-    consensus-based laws still coordinate, and the η^r obey Moreau's monotone certificate."""
+    consensus-based laws still coordinate, and the η^r (RIC: the ξ^l) obey Moreau's monotone certificate."""
     sc = load_scenario(name)
+    if sc.graph.kind != "switch":  # the RIC built-in runs on a ring: the same law on the SPEC A.5 schedule
+        sc = msgspec.structs.replace(sc, graph=GraphSpec(kind="switch"), duration_s=30.0)
     tr = run_reference(sc)
     snapshots = M.uniform_connectivity(tr.adjacency, dt_s=sc.dt_s, window_s=sc.dt_s, delta_s=sc.dt_s)
     assert not snapshots.weak_ok
@@ -233,9 +235,17 @@ def test_uniformly_connected_switching_digraph_coordinates(name):
     print(rep.text)
     assert rep.coordinated
     law = sc.build_law()
+    G = sc.lie_group()
     if law.aux_kind == "eta_r":
-        G = sc.lie_group()
         assert M.monotone_certificate(G.Ad_apply(tr.g, law.eta_left(tr.aux))) < 1e-12
+    if law.target == "RIC":
+        # coordinated in its own sense: the ξ^l agree (plain consensus, certificate on the body velocities),
+        # ρ_jk = g_j g_k⁻¹ freezes, and the relative poses λ_jk keep drifting
+        assert rep.target == "E_RIC" and law.aux_kind == "eta_l"
+        assert M.monotone_certificate(tr.xi) < 1e-12
+        window = 500
+        assert M.d_ric(G, tr.g[-window - 1 :], window_steps=window)[0] < 1e-3
+        assert M.d_lic(G, tr.g[-window - 1 :], window_steps=window)[0] > 1.0
 
 
 def test_permanent_partition_coordinates_two_clusters_separately():
