@@ -15,6 +15,7 @@ from swarm.scenario import (
     EventSpec,
     GraphSpec,
     InitSpec,
+    LinkOverrideSpec,
     Scenario,
     ScheduleSpec,
     load_scenario,
@@ -187,6 +188,34 @@ def test_link_faults_partition_cuts_agents_named_in_no_group():
     f = LinkFaults()
     f.split([[0, 1], [2, 3]])
     assert not f.is_down(0, 1) and f.is_down(1, 2) and f.is_down(4, 0) and f.is_down(0, 4)
+
+
+def test_per_link_override_applies_to_exactly_that_link():
+    """[[channel.links]] replaces the default model on its directed link only: here 20 % loss everywhere, none
+    on 0 ⇝ 1, all lost on 1 ⇝ 2, a 30 ms delay on 3 ⇝ 4 — and its reverse links keep the default."""
+    from sim_world import ReferenceSwarm
+
+    overrides = [LinkOverrideSpec(edge=(0, 1)), LinkOverrideSpec(edge=(1, 2), loss=1.0),
+                 LinkOverrideSpec(edge=(3, 4), delay_ms=30.0)]
+    sc = base(duration_s=5.0, channel=ChannelSpec(loss=0.2, links=overrides))
+    swarm = ReferenceSwarm.from_scenario(sc)
+    adj = np.zeros((sc.n_steps, sc.n_agents, sc.n_agents), dtype=np.uint8)
+    for i in range(sc.n_steps):
+        _, edges = swarm.step()
+        adj[i, edges[:, 1], edges[:, 0]] = 1
+    counts = {edge: link.counts for edge, link in swarm.links.items()}
+    assert set(counts) == _edge_set(base_edges(sc))  # one receiving end per link of the ring, both directions
+    n = sc.n_steps
+    assert counts[(0, 1)]["delivered"] == n and counts[(0, 1)]["dropped: loss"] == 0
+    assert counts[(1, 2)]["dropped: loss"] == n and adj[:, 2, 1].sum() == 0
+    assert counts[(3, 4)]["dropped: loss"] == 0 and counts[(3, 4)]["delivered"] == n - 3  # 3 ticks in flight
+    assert adj[:3, 4, 3].sum() == 0 and adj[3:, 4, 3].all()
+    for edge, c in counts.items():
+        assert c["arrived"] == n
+        if edge not in {(0, 1), (1, 2), (3, 4)}:  # the default model, reverse links included
+            assert c["dropped: loss"] / n == pytest.approx(0.2, abs=0.06), edge
+            assert c["delivered"] + c["dropped: loss"] == n
+            assert adj[:, edge[1], edge[0]].sum() == c["delivered"]
 
 
 def test_uniformly_connected_under_bursty_loss_and_delay_still_coordinates():
