@@ -86,7 +86,7 @@ def _cmd_topology_check(args: argparse.Namespace) -> int:
     import json
 
     from swarm.scenario import load_scenario
-    from topology._check import check_connectivity, format_check, schedule_adjacency
+    from topology._check import check_connectivity, format_check, pose_dependent_note, schedule_adjacency
 
     sc = load_scenario(args.scenario)
     if args.horizon is not None and round(args.horizon / sc.dt_s) < 1:
@@ -95,11 +95,19 @@ def _cmd_topology_check(args: argparse.Namespace) -> int:
         return 2
     adjacency = schedule_adjacency(sc, horizon_s=args.horizon)
     check = check_connectivity(adjacency, dt_s=sc.dt_s, deltas_s=args.delta, contiguous=args.contiguous)
+    note = pose_dependent_note(sc)
     if args.json:
-        print(json.dumps({"scenario": sc.name, "graph": sc.graph.kind, **check.to_dict()}, indent=2))
+        extra = {} if note is None else {"upper_bound_only": True, "note": note}
+        print(json.dumps({"scenario": sc.name, "graph": sc.graph.kind, **extra, **check.to_dict()}, indent=2))
     else:
         print(f"topology check: {sc.name} ({sc.graph.kind} graph)")
+        if note is not None:
+            print(f"note: {note}\n")
         print(format_check(check))
+        if note is not None:  # the last line is the verdict people read: it must not pass for the range graph's
+            print(f"upper bound only ({sc.graph.kind} graph): with every pair in range the schedule is "
+                  f"{'uniformly connected' if check.uniformly_connected else 'NOT uniformly connected'}; "
+                  "the range graph itself depends on the poses and is checked on the delivered graph after the run")
     return 0 if check.uniformly_connected else 1
 
 
@@ -311,7 +319,9 @@ def _build_parser() -> argparse.ArgumentParser:
     tsub = s.add_subparsers(dest="topology_command", required=True)
     t = tsub.add_parser("check", help="uniform connectivity of the schedule (SPEC C.9): tightest T for each δ",
                         description="Exit 0 if the schedule is uniformly connected over the horizon, 1 if not, "
-                                    "2 on a scenario error.")
+                                    "2 on a scenario error. A range graph depends on the poses of the run: only "
+                                    "its upper bound (every pair in range) is checked, and exit 0 certifies "
+                                    "nothing about it.")
     t.add_argument("scenario", help="a TOML file or a built-in scenario name")
     t.add_argument("--horizon", type=_positive_seconds, metavar="S",
                    help="seconds of schedule to check (default: the scenario's duration_s)")

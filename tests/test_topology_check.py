@@ -185,6 +185,31 @@ def test_cli_json_and_errors(capsys):
     assert exc.value.code == 2
 
 
+def test_range_graph_is_only_bounded_before_the_run(tmp_path, capsys):
+    """A range graph depends on the poses: the check says it tests the upper bound (every pair in range) and
+    leaves the range graph itself to the delivered graph after the run — it never passes it off as certified."""
+    from coordinator.cli import main
+
+    toml = tmp_path / "range.toml"
+    toml.write_text('name = "range6"\ngroup = "SE2"\nlaw = "se2_steering"\nn_agents = 6\nduration_s = 5.0\n\n'
+                    '[graph]\nkind = "range"\nradius_m = 2.5\n')
+    assert main(["topology", "check", str(toml)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[1].startswith("note: range graph (radius 2.5 m): which links exist depends on the poses")
+    assert "upper bound" in lines[1] and "complete graph" in lines[1] and "certifies nothing" in lines[1]
+    assert "delivered graph is checked after the run" in lines[1]
+    assert lines[-2].startswith("uniformly connected:")  # the bound's own verdict
+    assert lines[-1] == ("upper bound only (range graph): with every pair in range the schedule is uniformly "
+                         "connected; the range graph itself depends on the poses and is checked on the delivered "
+                         "graph after the run")
+    assert main(["topology", "check", str(toml), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["graph"] == "range" and d["upper_bound_only"] is True and "depends on the poses" in d["note"]
+    # other graphs carry no such caveat
+    assert main(["topology", "check", "lic-so3-switch", "--horizon", "6", "--json"]) == 0
+    assert "upper_bound_only" not in json.loads(capsys.readouterr().out)
+
+
 def test_snapshot_roots_by_graph_search_equal_the_dense_ones(monkeypatch):
     from topology import _check
 

@@ -34,6 +34,7 @@ __all__ = [
     "check_connectivity",
     "delivered_connectivity",
     "format_check",
+    "pose_dependent_note",
     "schedule_adjacency",
 ]
 
@@ -73,6 +74,20 @@ def schedule_adjacency(sc, *, horizon_s: float | None = None) -> np.ndarray:
     for step in range(n_steps):
         a[step] = to_adjacency(schedule.edges_at(step, dt_s=dt), sc.n_agents)
     return a
+
+
+def pose_dependent_note(sc) -> str | None:
+    """What a check of the schedule alone cannot say about the scenario's graph, or None if it says everything.
+
+    A `range` graph keeps j ⇝ k while the agents are within `radius_m`: that depends on the poses of the run,
+    so `schedule_adjacency` can only give the schedule with every pair in range (the complete graph), an upper
+    bound. Failing it means the range graph fails too; passing it certifies nothing about the range graph."""
+    if sc.graph.kind != "range":
+        return None
+    return (f"range graph (radius {sc.graph.radius_m:g} m): which links exist depends on the poses of the run, "
+            "so before running it can only be bounded; checked here is its upper bound, the schedule with every "
+            "pair in range (the complete graph): a fail is a fail of the range graph, a pass certifies nothing "
+            "about it. The delivered graph is checked after the run (summary.json → uniform_connectivity).")
 
 
 def _snapshot_roots(a: np.ndarray, *, chunk: int = 512) -> np.ndarray:
