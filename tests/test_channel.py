@@ -190,6 +190,34 @@ def test_link_faults_partition_cuts_agents_named_in_no_group():
     assert not f.is_down(0, 1) and f.is_down(1, 2) and f.is_down(4, 0) and f.is_down(0, 4)
 
 
+def test_range_graph_uses_only_links_within_the_radius_and_counts_the_others():
+    """kind = "range": j's state reaches k, but k uses it only while the two are closer than radius_m (read from
+    λ_jk, i.e. the world distance ‖r_j − r_k‖); every unused message is counted on its link."""
+    from sim_world import ReferenceSwarm
+
+    radius = 3.0
+    sc = base(duration_s=5.0, graph=GraphSpec(kind="range", radius_m=radius))
+    swarm = ReferenceSwarm.from_scenario(sc)
+    G, n = sc.lie_group(), sc.n_agents
+    others = ~np.eye(n, dtype=bool)
+    out_of_range = np.zeros((n, n), dtype=int)  # [k, j]
+    near_record = []
+    for _ in range(sc.n_steps):
+        r = G.translation(swarm.g)
+        near = (np.linalg.norm(r[None, :] - r[:, None], axis=-1) < radius) & others  # near[k, j]
+        _, edges = swarm.step()
+        assert _edge_set(edges) == {(int(j), int(k)) for k, j in zip(*np.nonzero(near), strict=True)}
+        out_of_range += ~near & others
+        near_record.append(near[others])
+    near_record = np.array(near_record)
+    # the test means something: about half the links out of range, and links entering and leaving it
+    assert 0.2 < near_record.mean() < 0.8 and np.abs(np.diff(near_record.astype(int), axis=0)).sum() >= 5
+    assert set(swarm.links) == {(j, k) for j in range(n) for k in range(n) if j != k}  # bounded by complete
+    for (j, k), link in swarm.links.items():
+        assert link.counts["not used: out of range"] == out_of_range[k, j], (j, k)
+        assert link.counts["used"] + link.counts["not used: out of range"] == sc.n_steps
+
+
 def test_per_link_override_applies_to_exactly_that_link():
     """[[channel.links]] replaces the default model on its directed link only: here 20 % loss everywhere, none
     on 0 ⇝ 1, all lost on 1 ⇝ 2, a 30 ms delay on 3 ⇝ 4 — and its reverse links keep the default."""
