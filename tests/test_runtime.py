@@ -91,6 +91,24 @@ def test_lockstep_equals_reference_under_loss_delay_and_faults(law, channel, tmp
     assert dropped > 0 and tr.adjacency.sum() > 0
 
 
+def test_lockstep_equals_reference_on_a_range_graph(tmp_path):
+    """kind = "range": each agent leaves out the states of neighbours ≥ radius_m away exactly as the reference
+    does, and counts them on their links."""
+    sc = R.scenario("se2-steering-switch", graph="range", n_agents=6, duration_s=1.0, seed=SEED)
+    radius = sc.graph.radius_m
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep")
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    tr, summary = assert_matches_reference(sc, out)
+    r = sc.lie_group().translation(tr.g)  # (T, N, 2)
+    far = np.linalg.norm(r[:, :, None] - r[:, None, :], axis=-1) >= radius  # [t, k, j], symmetric
+    counted = {(link["src"], link["dst"]): link["channel"].get("not used: out of range", 0)
+               for link in summary["links"]}
+    assert counted == {(j, k): int(far[:, k, j].sum()) for j in range(sc.n_agents) for k in range(sc.n_agents)
+                       if j != k}
+    assert 0 < sum(counted.values()) < len(counted) * sc.n_steps  # some links in range, some not
+    np.testing.assert_array_equal(tr.adjacency, ~far & ~np.eye(sc.n_agents, dtype=bool))
+
+
 def test_lockstep_equals_reference_through_a_router(tmp_path):
     sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
     proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router")
