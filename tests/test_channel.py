@@ -9,8 +9,29 @@ import pytest
 from sim_world import run_reference
 from swarm import metrics as M
 from swarm.report import convergence_report
-from swarm.scenario import BurstSpec, ChannelSpec, EventSpec, GraphSpec, Scenario, ScheduleSpec, load_scenario
-from topology import InLink, LinkFaults, LinkModel, LinkParams, build_schedule
+from swarm.scenario import (
+    BurstSpec,
+    ChannelSpec,
+    EventSpec,
+    GraphSpec,
+    InitSpec,
+    LinkOverrideSpec,
+    Scenario,
+    ScheduleSpec,
+    load_scenario,
+)
+from topology import (
+    InLink,
+    LinkFaults,
+    LinkModel,
+    LinkParams,
+    base_edges,
+    build_schedule,
+    complete,
+    path,
+    random_directed,
+    to_adjacency,
+)
 from topology._check import survivor_connectivity
 
 SEED = 20261213
@@ -91,6 +112,50 @@ def base(**kw) -> Scenario:
                     seed=SEED, **kw)
 
 
+def _roots(edges, n) -> list[int]:
+    """Agents from which every other agent is reachable along j ⇝ k (one snapshot)."""
+    return M.uniform_connectivity(to_adjacency(edges, n)[None], dt_s=1.0, window_s=1.0, delta_s=1.0).common_roots
+
+
+def _edge_set(edges) -> set[tuple[int, int]]:
+    return {(int(j), int(k)) for j, k in edges}
+
+
+def test_path_graph_is_a_chain_and_its_directed_form_a_tree_rooted_at_0():
+    n = 7
+    assert _edge_set(path(n, directed=True)) == {(k, k + 1) for k in range(n - 1)}
+    assert _edge_set(path(n)) == {(k, k + 1) for k in range(n - 1)} | {(k + 1, k) for k in range(n - 1)}
+    directed = path(n, directed=True)
+    # a rooted spanning tree: n − 1 links, every agent but the root hears exactly one, all reachable from 0
+    assert len(directed) == n - 1
+    assert np.array_equal(np.bincount(directed[:, 1], minlength=n), [0] + [1] * (n - 1))
+    assert _roots(directed, n) == [0]
+    assert _roots(path(n), n) == list(range(n))
+    assert len(path(1)) == 0 and _edge_set(path(2, directed=True)) == {(0, 1)}
+
+
+def test_random_directed_is_seeded_loop_free_and_has_density_p():
+    n, p = 40, 0.3
+
+    def draw(seed):
+        return random_directed(n, p=p, rng=np.random.default_rng(seed))
+
+    a = draw(SEED)
+    assert np.array_equal(a, draw(SEED)) and not np.array_equal(a, draw(SEED + 1))
+    assert len(a) and np.all(a[:, 0] != a[:, 1]) and len(_edge_set(a)) == len(a)
+    assert len(a) / (n * (n - 1)) == pytest.approx(p, abs=0.03)
+    assert _edge_set(a) != _edge_set(a[:, ::-1])  # directed: j ⇝ k does not bring k ⇝ j
+    assert len(random_directed(n, p=0.0, rng=np.random.default_rng(SEED))) == 0
+    assert _edge_set(random_directed(5, p=1.0, rng=np.random.default_rng(SEED))) == _edge_set(complete(5))
+    # through a scenario: graph.seed, else the scenario seed, picks the graph; the other streams do not move it
+    sc = base(graph=GraphSpec(kind="random", p=p))
+    e = base_edges(sc)
+    assert np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p), init=InitSpec(position_scale=1.0))))
+    assert np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p, seed=SEED))))
+    assert not np.array_equal(e, base_edges(base(graph=GraphSpec(kind="random", p=p, seed=SEED + 1))))
+    assert np.array_equal(build_schedule(sc).edges_at(123, dt_s=sc.dt_s), e)
+
+
 def test_markov_links_have_the_requested_mean_up_and_down_times():
     sc = base(duration_s=400.0, graph=GraphSpec(kind="ring", schedule=ScheduleSpec(kind="markov", mean_up_s=2.0,
                                                                                       mean_down_s=0.5)))
@@ -125,6 +190,62 @@ def test_link_faults_partition_cuts_agents_named_in_no_group():
     assert not f.is_down(0, 1) and f.is_down(1, 2) and f.is_down(4, 0) and f.is_down(0, 4)
 
 
+def test_range_graph_uses_only_links_within_the_radius_and_counts_the_others():
+    """kind = "range": j's state reaches k, but k uses it only while the two are closer than radius_m (read from
+    λ_jk, i.e. the world distance ‖r_j − r_k‖); every unused message is counted on its link."""
+    from sim_world import ReferenceSwarm
+
+    radius = 3.0
+    sc = base(duration_s=5.0, graph=GraphSpec(kind="range", radius_m=radius))
+    swarm = ReferenceSwarm.from_scenario(sc)
+    G, n = sc.lie_group(), sc.n_agents
+    others = ~np.eye(n, dtype=bool)
+    out_of_range = np.zeros((n, n), dtype=int)  # [k, j]
+    near_record = []
+    for _ in range(sc.n_steps):
+        r = G.translation(swarm.g)
+        near = (np.linalg.norm(r[None, :] - r[:, None], axis=-1) < radius) & others  # near[k, j]
+        _, edges = swarm.step()
+        assert _edge_set(edges) == {(int(j), int(k)) for k, j in zip(*np.nonzero(near), strict=True)}
+        out_of_range += ~near & others
+        near_record.append(near[others])
+    near_record = np.array(near_record)
+    # the test means something: about half the links out of range, and links entering and leaving it
+    assert 0.2 < near_record.mean() < 0.8 and np.abs(np.diff(near_record.astype(int), axis=0)).sum() >= 5
+    assert set(swarm.links) == {(j, k) for j in range(n) for k in range(n) if j != k}  # bounded by complete
+    for (j, k), link in swarm.links.items():
+        assert link.counts["not used: out of range"] == out_of_range[k, j], (j, k)
+        assert link.counts["used"] + link.counts["not used: out of range"] == sc.n_steps
+
+
+def test_per_link_override_applies_to_exactly_that_link():
+    """[[channel.links]] replaces the default model on its directed link only: here 20 % loss everywhere, none
+    on 0 ⇝ 1, all lost on 1 ⇝ 2, a 30 ms delay on 3 ⇝ 4 — and its reverse links keep the default."""
+    from sim_world import ReferenceSwarm
+
+    overrides = [LinkOverrideSpec(edge=(0, 1)), LinkOverrideSpec(edge=(1, 2), loss=1.0),
+                 LinkOverrideSpec(edge=(3, 4), delay_ms=30.0)]
+    sc = base(duration_s=5.0, channel=ChannelSpec(loss=0.2, links=overrides))
+    swarm = ReferenceSwarm.from_scenario(sc)
+    adj = np.zeros((sc.n_steps, sc.n_agents, sc.n_agents), dtype=np.uint8)
+    for i in range(sc.n_steps):
+        _, edges = swarm.step()
+        adj[i, edges[:, 1], edges[:, 0]] = 1
+    counts = {edge: link.counts for edge, link in swarm.links.items()}
+    assert set(counts) == _edge_set(base_edges(sc))  # one receiving end per link of the ring, both directions
+    n = sc.n_steps
+    assert counts[(0, 1)]["delivered"] == n and counts[(0, 1)]["dropped: loss"] == 0
+    assert counts[(1, 2)]["dropped: loss"] == n and adj[:, 2, 1].sum() == 0
+    assert counts[(3, 4)]["dropped: loss"] == 0 and counts[(3, 4)]["delivered"] == n - 3  # 3 ticks in flight
+    assert adj[:3, 4, 3].sum() == 0 and adj[3:, 4, 3].all()
+    for edge, c in counts.items():
+        assert c["arrived"] == n
+        if edge not in {(0, 1), (1, 2), (3, 4)}:  # the default model, reverse links included
+            assert c["dropped: loss"] / n == pytest.approx(0.2, abs=0.06), edge
+            assert c["delivered"] + c["dropped: loss"] == n
+            assert adj[:, edge[1], edge[0]].sum() == c["delivered"]
+
+
 def test_uniformly_connected_under_bursty_loss_and_delay_still_coordinates():
     """30 % bursty loss (Gilbert–Elliott) and 20 ± 10 ms delay on the switching digraph."""
     sc = load_scenario("se2-steering-switch", duration_s=120.0)
@@ -141,14 +262,34 @@ def test_uniformly_connected_under_bursty_loss_and_delay_still_coordinates():
     assert rep.coordinated
 
 
-def test_delay_compensation_is_exact_for_a_known_velocity():
-    """With a constant 50 ms delay and the neighbours' last applied velocity, the predicted pose is the true one
-    once velocities are steady: compensation removes the delay's bias in λ_jk."""
-    sc = load_scenario("lic-se2-ring", duration_s=30.0)
-    lagged = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0))
-    comp = msgspec.structs.replace(sc, channel=ChannelSpec(delay_ms=50.0, compensate_delay=True))
-    G = sc.lie_group()
-    e = {name: M.e_lic(G, r.g[-1:], r.xi[-1:])[0] for name, r in (("lagged", run_reference(lagged)),
-                                                                 ("compensated", run_reference(comp)))}
-    print(e)
-    assert e["compensated"] < 1e-6
+def test_delay_compensation_predicts_the_neighbour_pose_from_its_stamped_velocity():
+    """receive(compensate_delay=True) forms λ_jk = g_k⁻¹·g_j·exp(d·ξ_j) from j's tick-0 state read at tick 3,
+    d = 3 dt its age; without compensation λ_jk = g_k⁻¹·g_j, the pose j had when it sent."""
+    from swarm.lie import SE3
+    from topology import receive
+
+    rng = np.random.default_rng(SEED)
+    dt = 0.01
+    g_j, g_k = SE3.random(rng, (2,), position_scale=2.0)
+    xi_j = np.array([1.0, -0.4, 0.2, 0.3, -0.8, 1.5])
+    aux_j = rng.standard_normal(6)
+    got = {}
+    for compensate in (False, True):
+        link = InLink(LinkModel(LinkParams(delay_ms=25.0), SEED, 0, 1), dt)  # arrives 3 ticks after it was sent
+        link.offer(0, (g_j, aux_j, xi_j), up=True)
+        assert receive(SE3, [link], 2, g_k, dt_s=dt, radius_m=None, compensate_delay=compensate)[0] == []
+        sources, lam, aux = receive(SE3, [link], 3, g_k, dt_s=dt, radius_m=None, compensate_delay=compensate)
+        assert sources == [0] and lam.shape == (1, 4, 4)
+        np.testing.assert_array_equal(aux[0], aux_j)
+        got[compensate] = lam[0]
+    np.testing.assert_allclose(got[False], SE3.inverse(g_k) @ g_j, atol=1e-14)
+    np.testing.assert_allclose(got[True], SE3.inverse(g_k) @ g_j @ SE3.exp(3 * dt * xi_j), atol=1e-14)
+    # the prediction is j's true pose now if j kept ξ_j over the delay, as the world integrates it
+    np.testing.assert_allclose(got[True], SE3.inverse(g_k) @ (g_j @ SE3.exp(dt * xi_j) @ SE3.exp(dt * xi_j)
+                                                              @ SE3.exp(dt * xi_j)), atol=1e-12)
+    assert np.max(np.abs(got[True] - got[False])) > 1e-2
+    # an undelayed message is used as sent
+    link = InLink(LinkModel(LinkParams(), SEED, 0, 1), dt)
+    link.offer(5, (g_j, aux_j, xi_j), up=True)
+    _, lam, _ = receive(SE3, [link], 5, g_k, dt_s=dt, radius_m=None, compensate_delay=True)
+    np.testing.assert_allclose(lam[0], SE3.inverse(g_k) @ g_j, atol=1e-14)
