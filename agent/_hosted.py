@@ -196,6 +196,7 @@ class HostedAgents(Node):
                     # realtime: each link's own model decides on the message, by sequence number
                     for k in self._out_here(j):
                         link = self.in_links[k][j]
+                        link.advance(tick)  # scripted `link` events, by the send tick
                         decision = link.model.decide(int(seq[i]), t_send_s=t_s)
                         if not decision.delivered:
                             link.counts[f"dropped: {decision.reason}"] += 1

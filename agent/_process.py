@@ -133,7 +133,9 @@ class AgentProcess(Node):
             if self.clock == "lockstep":
                 self._states[msg.tick][j] = msg
             else:
-                # the channel model decides per sequence number; a delay holds the message back in wall time
+                # the channel model decides per sequence number (scripted `link` events by the send tick); a delay
+                # holds the message back in wall time
+                self.in_links[j].advance(msg.tick)
                 decision = self.in_links[j].model.decide(msg.seq, t_send_s=msg.t_s)
                 if not decision.delivered:
                     self.in_links[j].counts[f"dropped: {decision.reason}"] += 1

@@ -196,6 +196,10 @@ def _scripted_texts(sc: Scenario) -> list[tuple[int, str, str]]:
             out.append((step, "INFO", "scripted rejoin"))
         elif ev.action == "kill":
             out.append((step, "ERROR", f"scripted kill of agent {ev.agent}"))
+        elif ev.action == "link":
+            parts = [f"{name} {v:g}" for name, v in (("loss", ev.loss), ("delay_ms", ev.delay_ms),
+                                                      ("jitter_ms", ev.jitter_ms)) if v is not None]
+            out.append((step, "WARN", f"scripted link {ev.edge[0]}→{ev.edge[1]}: " + ", ".join(parts)))
         if ev.for_s and ev.action in ("fail", "partition"):
             what = f"{ev.edge[0]}→{ev.edge[1]}" if ev.action == "fail" else "partition"
             heal_step = step + max(1, round(ev.for_s / sc.dt_s))

@@ -109,14 +109,19 @@ class ChannelSpec(LinkChannelSpec, kw_only=True):
 
 
 class EventSpec(_Spec):
-    """A scripted topology event at `t_s`: fail / heal a link, partition the swarm / rejoin it, kill an agent."""
+    """A scripted event at `t_s`: fail / heal a link, partition the swarm / rejoin it, kill an agent, or change a
+    link's impairments (`link`, as `swarm link J-K --loss --delay --jitter`: each field given replaces the link's
+    own from the first message sent at or after `t_s`; the others stay)."""
 
     t_s: float
-    action: Literal["fail", "heal", "partition", "rejoin", "kill"]
-    edge: Edge | None = None  # fail, heal (heal without edge: every failed link)
+    action: Literal["fail", "heal", "partition", "rejoin", "kill", "link"]
+    edge: Edge | None = None  # fail, heal (heal without edge: every failed link), link
     for_s: float | None = None  # fail, partition: heal automatically after this long
     groups: list[list[int]] | None = None  # partition: links between different groups go down
     agent: int | None = None  # kill
+    loss: float | None = None  # link: Bernoulli loss probability
+    delay_ms: float | None = None  # link
+    jitter_ms: float | None = None  # link
 
 
 class GraphSpec(_Spec):
@@ -353,8 +358,24 @@ def _validate_events(sc: Scenario) -> None:
             raise ScenarioError(f"{where}.t_s: must be ≥ 0, got {ev.t_s}")
         if ev.for_s is not None and not (math.isfinite(ev.for_s) and ev.for_s > 0):
             raise ScenarioError(f"{where}.for_s: must be positive, got {ev.for_s}")
-        if ev.action == "fail" and ev.edge is None:
-            raise ScenarioError(f"{where}.edge: `fail` needs the link [j, k]")
+        if ev.action in ("fail", "link") and ev.edge is None:
+            raise ScenarioError(f"{where}.edge: `{ev.action}` needs the link [j, k]")
+        link_fields = {"loss": ev.loss, "delay_ms": ev.delay_ms, "jitter_ms": ev.jitter_ms}
+        if ev.action == "link":
+            if all(v is None for v in link_fields.values()):
+                raise ScenarioError(f"{where}: `link` needs at least one of loss, delay_ms, jitter_ms")
+            if ev.for_s is not None:
+                raise ScenarioError(f"{where}.for_s: not used by `link` (script a second `link` event to undo it)")
+            if ev.loss is not None and not (math.isfinite(ev.loss) and 0.0 <= ev.loss <= 1.0):
+                raise ScenarioError(f"{where}.loss: a probability in [0, 1], got {ev.loss}")
+            for name in ("delay_ms", "jitter_ms"):
+                v = link_fields[name]
+                if v is not None and not (math.isfinite(v) and v >= 0):
+                    raise ScenarioError(f"{where}.{name}: must be a finite number ≥ 0, got {v}")
+        else:
+            for name, v in link_fields.items():
+                if v is not None:
+                    raise ScenarioError(f"{where}.{name}: only used by action = 'link', not {ev.action!r}")
         if ev.edge is not None:
             _check_edge(sc, ev.edge, f"{where}.edge")
         if ev.action == "partition":

@@ -9,8 +9,26 @@ import pytest
 from sim_world import run_reference
 from swarm import metrics as M
 from swarm.report import convergence_report
-from swarm.scenario import BurstSpec, ChannelSpec, EventSpec, GraphSpec, Scenario, ScheduleSpec, load_scenario
-from topology import InLink, LinkFaults, LinkModel, LinkParams, build_schedule
+from swarm.scenario import (
+    BurstSpec,
+    ChannelSpec,
+    EventSpec,
+    GraphSpec,
+    Scenario,
+    ScenarioError,
+    ScheduleSpec,
+    load_scenario,
+)
+from topology import (
+    InLink,
+    LinkFaults,
+    LinkModel,
+    LinkParams,
+    build_in_links,
+    build_schedule,
+    channel_seed,
+    link_params,
+)
 from topology._check import survivor_connectivity
 
 SEED = 20261213
@@ -117,6 +135,48 @@ def test_scripted_events_fail_heal_partition_rejoin():
     assert not has(300, (0, 3)) and has(300, (0, 2)) and has(400, (0, 3))
     assert not has(500, (2, 0)) and not has(500, (0, 2)) and sched.killed_at(500) == {2}
     assert sched.killed_at(499) == set()
+
+
+def test_scripted_link_event_changes_the_links_decisions_exactly_from_its_tick():
+    """`action = "link"` at t = 0.5 s (tick 50): messages sent before it are decided by the scenario's channel, from
+    it on by the patched one (loss, delay and jitter replaced; blackouts kept); a later event patches again."""
+    channel = ChannelSpec(delay_ms=10.0, blackouts_s=[(1.2, 1.3)])
+    events = [EventSpec(t_s=0.5, action="link", edge=(0, 1), loss=0.4, delay_ms=30.0, jitter_ms=20.0),
+              EventSpec(t_s=1.005, action="link", edge=(0, 1), loss=0.0)]  # between ticks: from tick 101
+    sc = base(duration_s=2.0, channel=channel, events=events)
+    seed = channel_seed(sc)
+    link = build_in_links(sc, 1)[0]
+    untouched = build_in_links(sc, 1)[2]  # 2 ⇝ 1: no event names it
+    got = []
+    for t in range(sc.n_steps):
+        link.advance(t)
+        got.append(link.model.decide(t, t_send_s=t * sc.dt_s))
+        untouched.advance(t)
+    old = LinkParams(delay_ms=10.0, blackouts_s=((1.2, 1.3),))
+    first = LinkParams(loss=0.4, delay_ms=30.0, jitter_ms=20.0, blackouts_s=((1.2, 1.3),))
+    second = LinkParams(delay_ms=30.0, jitter_ms=20.0, blackouts_s=((1.2, 1.3),))
+    want = [LinkModel(p, seed, 0, 1).decide(t, t_send_s=t * sc.dt_s)
+            for t, p in ((t, old if t < 50 else first if t < 101 else second) for t in range(sc.n_steps))]
+    assert got == want
+    before = [LinkModel(old, seed, 0, 1).decide(t, t_send_s=t * sc.dt_s) for t in range(sc.n_steps)]
+    assert got[:50] == before[:50] and got[50] != before[50]  # tick 50 itself is the first one changed
+    assert any(not d.delivered and d.reason == "loss" for d in got[50:101])
+    assert all(d.delivered or d.reason == "blackout" for d in got[101:])
+    assert untouched.model.params == link_params(sc.channel)
+    # through the receiving end the reference and the agents use: the first message sent at tick 50 is the
+    # first one the loss can drop
+    link = build_in_links(sc, 1)[0]
+    for t in range(sc.n_steps):
+        link.offer(t, t, up=True)
+        if t == 49:
+            assert link.counts["dropped: loss"] == 0
+    assert link.counts["dropped: loss"] == sum(not d.delivered and d.reason == "loss" for d in want) > 0
+
+
+def test_scripted_link_event_on_a_link_the_graph_does_not_have_is_refused():
+    sc = base(graph=GraphSpec(kind="ring"), events=[EventSpec(t_s=1.0, action="link", edge=(0, 2), loss=0.5)])
+    with pytest.raises(ScenarioError, match=r"events\[0\]\.edge: \[0, 2\] is not a link of the graph"):
+        build_schedule(sc)
 
 
 def test_link_faults_partition_cuts_agents_named_in_no_group():

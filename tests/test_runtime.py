@@ -3,6 +3,7 @@ multicast off, free ports)."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -89,6 +90,37 @@ def test_lockstep_equals_reference_under_loss_delay_and_faults(law, channel, tmp
     tr, summary = assert_matches_reference(sc, out)
     dropped = sum(link["dropped_channel"] for link in summary["links"])
     assert dropped > 0 and tr.adjacency.sum() > 0
+
+
+# scripted `link` events, each in a window where its link's class of the switching digraph (dwell 0.3 s) is on
+LINK_EVENTS = [{"t_s": 0.05, "action": "link", "edge": [0, 1], "loss": 0.5, "delay_ms": 20.0, "jitter_ms": 15.0},
+               {"t_s": 0.2, "action": "link", "edge": [0, 1], "loss": 0.0},  # patch again: the delay stays
+               {"t_s": 0.4, "action": "link", "edge": [1, 2], "loss": 0.4},
+               {"t_s": 0.65, "action": "link", "edge": [2, 3], "delay_ms": 30.0, "jitter_ms": 10.0}]
+
+
+@pytest.mark.parametrize("per_process", ["1", "3"])
+def test_lockstep_equals_reference_with_scripted_link_events(per_process, tmp_path):
+    """A scripted `link` (loss / delay / jitter from a tick on) is decided alike by the reference, by separate
+    agents and by hosted blocks; and it really changes what is delivered, from its tick."""
+    import msgspec
+
+    from swarm.scenario import Scenario
+
+    sc = R.scenario(LAW_SCENARIOS["se2_steering"], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    sc = msgspec.convert(msgspec.to_builtins(sc) | {"events": LINK_EVENTS}, Scenario)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", per_process)
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    tr, summary = assert_matches_reference(sc, out)
+    plain = run_reference(msgspec.structs.replace(sc, events=[]))
+    changed = np.flatnonzero((tr.adjacency != plain.adjacency).any(axis=(1, 2)))
+    print(f"delivered adjacency differs from the event-free run at ticks {changed.tolist()}")
+    assert len(changed) > 10, "the scripted link events changed (almost) nothing"
+    first = math.ceil(LINK_EVENTS[0]["t_s"] / sc.dt_s - 1e-9)  # the first tick starting at or after it
+    assert changed.min() >= first, "a link changed before its event"
+    by_link = {(lk["src"], lk["dst"]): lk["channel"] for lk in summary["links"]}
+    assert by_link[(1, 2)].get("dropped: loss", 0) > 0 and by_link[(0, 1)].get("dropped: loss", 0) > 0
+    assert by_link[(3, 4)].get("dropped: loss", 0) == 0
 
 
 def test_lockstep_equals_reference_through_a_router(tmp_path):

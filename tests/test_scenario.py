@@ -48,6 +48,15 @@ def test_roundtrip_through_toml():
         ("[graph]\nkind = 'edges'\nedges = [[0, 9]]", "graph"),
         ("[actuation]\npreset = 'e1+u2e2'", "actuation.preset"),
         ("[graph.schedule]\nkind = 'periodic'\ndwell_s = -1.0", "graph.schedule.dwell_s"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nloss = 0.3", "events[0].edge"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 1]", "events[0]: `link` needs at least one of"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 1]\nloss = 1.5", "events[0].loss"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 1]\ndelay_ms = -4.0", "events[0].delay_ms"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 1]\njitter_ms = inf", "events[0].jitter_ms"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 1]\nloss = 0.1\nfor_s = 2.0", "events[0].for_s"),
+        ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 9]\nloss = 0.1", "events[0].edge"),
+        ("[[events]]\nt_s = 1.0\naction = 'fail'\nedge = [0, 1]\nloss = 0.1", "events[0].loss"),
+        ("[[events]]\nt_s = 1.0\naction = 'lnk'\nedge = [0, 1]", "events[0].action"),
     ],
 )
 def test_malformed_scenario_names_the_field(extra, field):

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from topology._channel import LinkModel, LinkParams
 
-__all__ = ["InLink", "build_in_links", "channel_seed", "link_params", "needs_channel", "receive"]
+__all__ = ["InLink", "build_in_links", "channel_seed", "link_params", "needs_channel", "patched", "receive"]
 
 
 def link_params(spec) -> LinkParams:
@@ -34,11 +34,21 @@ def link_params(spec) -> LinkParams:
                       blackouts_s=tuple((float(a), float(b)) for a, b in spec.blackouts_s))
 
 
+def patched(params: LinkParams, change) -> LinkParams:
+    """The one rule of `swarm link J-K` and of a scripted `link` event: each of `change`'s loss, delay_ms and
+    jitter_ms that is given replaces the link's own; the rest of the link (burst, blackouts, …) stays."""
+    return replace(params, loss=params.loss if change.loss is None else float(change.loss),
+                   delay_ms=params.delay_ms if change.delay_ms is None else float(change.delay_ms),
+                   jitter_ms=params.jitter_ms if change.jitter_ms is None else float(change.jitter_ms))
+
+
 @dataclass
 class InLink:
     model: LinkModel
     dt_s: float
     counts: Counter = field(default_factory=Counter)
+    # scripted `link` events of this link: (first sent tick they apply to, event), by tick
+    scripted: list[tuple[int, Any]] = field(default_factory=list)
     _in_flight: list[tuple[int, int, Any]] = field(default_factory=list)  # (arrival tick, sent tick, payload)
     _last_used_tick: int = -1
 
@@ -49,6 +59,7 @@ class InLink:
     def offer(self, sent_tick: int, payload: Any, *, up: bool) -> None:
         """j's tick-`sent_tick` message has arrived over zenoh; the link decides what becomes of it."""
         self.counts["arrived"] += 1
+        self.advance(sent_tick)
         decision = self.model.decide(sent_tick, t_send_s=sent_tick * self.dt_s)  # drawn even when down: aligned
         if not up:
             self.counts["dropped: link down"] += 1
@@ -79,16 +90,27 @@ class InLink:
         """Live `swarm link`: new impairments from the next message on; the burst chain keeps its place."""
         self.model.params = params
 
+    def advance(self, sent_tick: int) -> None:
+        """Apply the scripted `link` events due by `sent_tick`: call before deciding on a message sent then. The
+        decision for a message is then a function of its send tick alone, wherever it is taken."""
+        while self.scripted and self.scripted[0][0] <= sent_tick:
+            _, ev = self.scripted.pop(0)
+            self.set_params(patched(self.model.params, ev))
+
 
 def build_in_links(sc, k: int, *, sources=None) -> dict[int, InLink]:
     """The receiving ends at agent k of every link j ⇝ k of the schedule's union (scenario channel model)."""
-    from topology._schedule import build_schedule  # local: _schedule imports this module's siblings
+    from topology._schedule import build_schedule, step_of  # local: _schedule imports this module's siblings
 
     seed = channel_seed(sc)
     if sources is None:
         sources = sorted({int(j) for j, kk in build_schedule(sc).union() if kk == k})
     overrides = {tuple(link.edge): link for link in sc.channel.links}
-    return {j: InLink(LinkModel(link_params(overrides.get((j, k), sc.channel)), seed, j, k), sc.dt_s)
+    # stable by time: two events at one tick apply in file order
+    changes = sorted(((step_of(ev.t_s, sc.dt_s), i, ev) for i, ev in enumerate(sc.events) if ev.action == "link"),
+                     key=lambda x: (x[0], x[1]))
+    return {j: InLink(LinkModel(link_params(overrides.get((j, k), sc.channel)), seed, j, k), sc.dt_s,
+                      scripted=[(s, ev) for s, _, ev in changes if tuple(ev.edge) == (j, k)])
             for j in sources}
 
 
@@ -102,7 +124,7 @@ def needs_channel(sc) -> bool:
     """False when every message arrives at once, unchanged: the reference can take its vectorised path."""
     ch = sc.channel
     return (not link_params(ch).perfect or any(not link_params(link).perfect for link in ch.links)
-            or ch.compensate_delay or sc.graph.kind == "range")
+            or ch.compensate_delay or sc.graph.kind == "range" or any(ev.action == "link" for ev in sc.events))
 
 
 def receive(group, links: list[InLink], tick: int, g_k, *, dt_s: float, radius_m: float | None,

@@ -4,9 +4,8 @@ single agent and for a block of hosted agents, so both say and do the same."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
 
-from topology._link import InLink
+from topology._link import InLink, patched
 from topology._schedule import LinkFaults
 
 __all__ = ["apply_live_fault"]
@@ -41,10 +40,7 @@ def apply_live_fault(msg, *, tick: int, dt_s: float, faults: LinkFaults, receive
         link = link_of(j, k)
         if link is None:
             return []
-        p = link.model.params
-        link.set_params(replace(p, loss=p.loss if msg.loss is None else msg.loss,
-                                delay_ms=p.delay_ms if msg.delay_ms is None else msg.delay_ms,
-                                jitter_ms=p.jitter_ms if msg.jitter_ms is None else msg.jitter_ms))
+        link.set_params(patched(link.model.params, msg))
         q = link.model.params
         return [(k, f"link {j}→{k}: loss {q.loss:g}, delay {q.delay_ms:g} ms ± {q.jitter_ms:g} ms")]
     return []

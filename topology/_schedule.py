@@ -21,7 +21,7 @@ from topology._graphs import (
 )
 
 __all__ = ["FixedSchedule", "LinkFaults", "MarkovSchedule", "PeriodicSchedule", "Schedule", "ScriptedSchedule",
-           "base_edges", "build_schedule"]
+           "base_edges", "build_schedule", "step_of"]
 
 _STREAM_MARKOV = 5
 
@@ -118,12 +118,17 @@ def build_schedule(sc: Scenario) -> Schedule:
         sched = FixedSchedule(n, base)
     if s.kind == "markov":
         sched = MarkovSchedule(sched, s.mean_up_s, s.mean_down_s, sc.dt_s, sc.seed)
-    if sc.events:
-        sched = ScriptedSchedule(sched, tuple(sc.events), sc.dt_s)
+    union = {(int(j), int(k)) for j, k in sched.union()}
+    for i, ev in enumerate(sc.events):
+        if ev.action == "link" and tuple(ev.edge) not in union:
+            raise ScenarioError(f"events[{i}].edge: [{ev.edge[0]}, {ev.edge[1]}] is not a link of the graph")
+    topology_events = tuple(ev for ev in sc.events if ev.action != "link")  # `link` acts on the channel (_link.py)
+    if topology_events:
+        sched = ScriptedSchedule(sched, topology_events, sc.dt_s)
     return sched
 
 
-def _step_of(t_s: float, dt_s: float) -> int:
+def step_of(t_s: float, dt_s: float) -> int:
     # An event at t applies from the first step that starts at or after t (t on the grid: that very step).
     return max(0, math.ceil(t_s / dt_s - 1e-9))
 
@@ -201,7 +206,7 @@ class ScriptedSchedule(Schedule):
 
     def __post_init__(self) -> None:
         self.n_agents = self.base.n_agents
-        self._events = sorted(((_step_of(ev.t_s, self.dt_s), i, ev) for i, ev in enumerate(self.events)),
+        self._events = sorted(((step_of(ev.t_s, self.dt_s), i, ev) for i, ev in enumerate(self.events)),
                               key=lambda x: (x[0], x[1]))
         self._faults = LinkFaults()
         self._step = -1
