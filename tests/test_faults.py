@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import subprocess
 import threading
 
@@ -119,3 +120,153 @@ def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tm
     link = next(lk for lk in summary["links"] if lk["src"] == 1 and lk["dst"] == 2)
     assert link["channel"].get("dropped: loss", 0) > 0
     assert "swarm/fault-test-2/control/fault [agent id]" in summary["rejected"]["coordinator"]
+
+
+class _Replayer:
+    """Holds one of agent `j`'s real, signed states and puts it again once newer ones have been sent: a valid
+    state whose sequence number is older than the newest its receivers hold."""
+
+    def __init__(self, sc, info, session, j: int):
+        self.cond = threading.Condition()
+        self.old = None
+        self.newest_seq = -1
+        self.key = Keys(info["run_id"]).state(j)
+        self.session = session
+        self.ch = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
+                               secret=bytes.fromhex(info["secret"]))["state"]
+
+        def on_state(sample):
+            msg = self.ch.decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+            if msg is not None:
+                with self.cond:
+                    self.old = self.old or msg
+                    self.newest_seq = max(self.newest_seq, msg.seq)
+                    self.cond.notify_all()
+
+        self.sub = session.declare_subscriber(self.key, on_state)
+
+    def replay(self, times: int, *, newer_by: int = 20, timeout: float = 30.0) -> int:
+        # newer_by states later (0.2 s at 100 Hz) the receivers hold a newer one too: the replay is older, not first
+        with self.cond:
+            assert self.cond.wait_for(lambda: self.old is not None and self.newest_seq >= self.old.seq + newer_by,
+                                      timeout=timeout), "agent's states never came"
+            old = self.old
+        self.sub.undeclare()
+        for _ in range(times):
+            self.session.put(self.key, self.ch.encode(old, key=self.key))
+        return old.seq
+
+
+def _fault_ticks(summary) -> dict[int, list[tuple[str, int]]]:
+    """agent → [(what, from tick)] of the faults it applied, in order (its `fault` events)."""
+    out: dict[int, list[tuple[str, int]]] = {}
+    for e in summary["events"]:
+        m = re.fullmatch(r"(.*) from tick (\d+)", e["text"])
+        if e["kind"] == "fault" and e["source"].startswith("agent/") and m:
+            out.setdefault(int(e["source"].split("/")[1]), []).append((m.group(1), int(m.group(2))))
+    return out
+
+
+def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path):
+    """One realtime run, every command through the CLI: `fail --for` and `partition --for` heal by themselves
+    after exactly their duration, `heal` without a link heals every failed one, `rejoin` undoes a partition (the
+    delivered adjacency is zero over each window and the links deliver again after it); `link --jitter` reorders
+    one link's arrivals, and the older ones are discarded by sequence number and counted, as is a valid signed
+    state replayed with an older sequence number after newer ones (agent/_process.py, "dropped: out of order")."""
+    # long enough for a loaded host; the run is stopped (SIGINT: summary and trajectory still written) when done
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=60.0, seed=SEED)
+    n_for = round(1.0 / sc.dt_s)  # `--for 1s`, in ticks
+    replays = 3
+    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test-3", "--no-ghost")
+    lines = _Lines(proc)
+    ticks = None
+
+    def swarm(*args):
+        ack = _swarm(tmp_path, *args, "--run", str(out))
+        assert ack.returncode == 0 and ack.stdout.startswith("ok: "), ack.stdout + ack.stderr
+        return ack.stdout
+
+    def last_tick(agent: int, text: str) -> int:
+        lines.wait_for(f"agent/{agent}: fault: {text}", timeout=20)
+        return int(re.findall(rf"agent/{agent}: fault: {re.escape(text)}.* from tick (\d+)", lines.text())[-1])
+
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        info = json.loads((out / "run.json").read_text())
+        ticks = _Ticks(sc, info)
+        replayed_seq = _Replayer(sc, info, ticks.session, 2).replay(replays)
+        # independent commands (different links) at once: each CLI process costs seconds of start-up
+        cmds = [("fail", "0-1", "--for", "1s"), ("fail", "2-3"), ("fail", "3-0"),
+                ("link", "1-2", "--loss", "0", "--delay", "30ms", "--jitter", "20ms")]
+        pending = [subprocess.Popen(R.swarm_cmd(*c, "--run", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, env=R.env(tmp_path), cwd=R.ROOT) for c in cmds]
+        acks = [p.communicate(timeout=60) for p in pending]
+        assert all(p.returncode == 0 for p in pending), acks
+        assert acks[0][0].startswith("ok: fail 0→1 for 1 s") and "jitter 20 ms" in acks[3][0], acks
+        x = last_tick(1, "link 0→1 failed for 1 s")
+        last_tick(2, "link 1→2: loss 0, delay 30 ms ± 20 ms")
+        last_tick(3, "link 2→3 failed")
+        last_tick(0, "link 3→0 failed")
+        ticks.wait(x + n_for + 50)
+        assert swarm("heal").startswith("ok: heal every link")
+        h = max(last_tick(3, "healed 2→3"), last_tick(0, "healed 3→0"))
+        ticks.wait(h + 50)
+        swarm("partition", "0,1", "/", "2,3", "--for", "1s")
+        p = max(last_tick(k, "partition 0,1 / 2,3") for k in range(4))
+        ticks.wait(p + n_for + 50)
+        swarm("partition", "0", "/", "1,2,3")
+        q = max(last_tick(k, "partition 0 / 1,2,3") for k in range(4))
+        ticks.wait(q + 50)
+        swarm("rejoin")
+        r = max(last_tick(k, "rejoined") for k in range(4))
+        ticks.wait(r + 60)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
+    finally:
+        if ticks is not None:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    a = tr.adjacency.astype(bool)  # a[t, k, j]: k used j's state at tick t
+    n_t = len(a)
+    applied = _fault_ticks(summary)
+    print(f"seed {SEED}; {n_t} ticks; faults applied (agent: [(what, from tick)]): {applied}")
+
+    def at(k: int, prefix: str) -> int:
+        return next(t for what, t in applied[k] if what.startswith(prefix))
+
+    down = np.zeros_like(a)  # the windows each receiver's own events say its links were down
+    t1 = at(1, "link 0→1 failed for 1 s")
+    down[t1:t1 + n_for, 1, 0] = True  # healed by itself after exactly 1 s
+    down[at(3, "link 2→3 failed"):at(3, "healed 2→3"), 3, 2] = True  # one `heal`, both links
+    down[at(0, "link 3→0 failed"):at(0, "healed 3→0"), 0, 3] = True
+    for k in range(4):
+        tp = at(k, "partition 0,1 / 2,3")
+        for j in ((k - 1) % 4, (k + 1) % 4):
+            if (j < 2) != (k < 2):
+                down[tp:tp + n_for, k, j] = True  # healed by itself after exactly 1 s
+            if (j == 0) != (k == 0):
+                down[at(k, "partition 0 / 1,2,3"):at(k, "rejoined"), k, j] = True
+    # nothing delivered over any window
+    leaked = np.argwhere(a & down)
+    assert len(leaked) == 0, f"delivered inside a fault window (tick, k, j): {leaked[:10].tolist()}"
+    # every link delivers again after each window: over every stretch it was up (≥ 30 ticks, from tick 10 on),
+    # most ticks (a tick whose control period was skipped on a loaded host has no row)
+    for k in range(4):
+        for j in ((k - 1) % 4, (k + 1) % 4):
+            up = ~down[:, k, j]
+            up[:10] = False
+            edges = np.flatnonzero(np.diff(np.r_[0, up.astype(np.int8), 0]))
+            for s, e in zip(edges[::2], edges[1::2], strict=True):
+                if e - s >= 30:
+                    frac = a[s:e, k, j].mean()
+                    assert frac > 0.5, f"link {j}→{k} delivered {frac:.0%} of ticks {s}..{e} (up)"
+    # out of order: only the jittered link's reordered arrivals and the replayed states, each counted
+    ooo = {(lk["src"], lk["dst"]): lk["channel"].get("dropped: out of order", 0) for lk in summary["links"]}
+    print(f"replayed agent 2's seq {replayed_seq} {replays}×; dropped out of order per link: {ooo}")
+    assert ooo[(2, 1)] == replays and ooo[(2, 3)] == replays
+    assert ooo[(1, 2)] > 0
+    assert all(v == 0 for e, v in ooo.items() if e not in ((2, 1), (2, 3), (1, 2)))
+    coordinator_faults = [e["text"] for e in summary["events"] if e["source"] == "coordinator" and e["kind"] == "fault"]
+    assert len(coordinator_faults) == 8, coordinator_faults
