@@ -123,6 +123,22 @@ def test_lockstep_equals_reference_with_scripted_link_events(per_process, tmp_pa
     assert by_link[(3, 4)].get("dropped: loss", 0) == 0
 
 
+def test_lockstep_on_the_switching_digraph_coordinates(tmp_path):
+    """The built-in lic-so3-switch, live: no delivered snapshot has a rooted spanning tree, the deliveries are
+    uniformly connected, and the swarm coordinates (the reference's t_eps is 15.2 s: 18 s leave a margin), equal
+    to the reference all along. Two hosted blocks of three, links across them over zenoh: 1,800 lockstep ticks in
+    a few seconds, where one process per agent takes twice as long."""
+    sc = R.scenario("lic-so3-switch", duration_s=18.0)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "3", "--no-ghost")
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # 0: ran and coordinated
+    _, summary = assert_matches_reference(sc, out)
+    uc, conv = summary["uniform_connectivity"], summary["convergence"]
+    print(f"{uc['verdict']}; coordinated from t = {conv['t_coordinated_s']} s")
+    assert uc["snapshots"]["rooted"] == 0 and not uc["snapshots"]["any_rooted"]
+    assert uc["uniformly_connected"] and uc["common_roots"] == list(range(sc.n_agents))
+    assert conv["coordinated"] and conv["t_coordinated_s"] < sc.duration_s - 1.0
+
+
 def test_lockstep_equals_reference_through_a_router(tmp_path):
     sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
     proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router")
