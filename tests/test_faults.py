@@ -8,8 +8,10 @@ import signal
 import subprocess
 import threading
 
+import msgspec
 import numpy as np
 
+from swarm.scenario import EventSpec
 from swarm.transport import ZenohOptions, open_session
 from swarm.wire import Keys, channels_for
 from tests import _runs as R
@@ -171,10 +173,14 @@ def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path
     """One realtime run, every command through the CLI: `fail --for` and `partition --for` heal by themselves
     after exactly their duration, `heal` without a link heals every failed one, `rejoin` undoes a partition (the
     delivered adjacency is zero over each window and the links deliver again after it); `link --jitter` reorders
-    one link's arrivals, and the older ones are discarded by sequence number and counted, as is a valid signed
+    one link's arrivals (and a scripted `link` event another's), and the older ones are discarded by sequence
+    number and counted, as is a valid signed
     state replayed with an older sequence number after newer ones (agent/_process.py, "dropped: out of order")."""
     # long enough for a loaded host; the run is stopped (SIGINT: summary and trajectory still written) when done
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=60.0, seed=SEED)
+    # and the scripted form of `swarm link`, taken in realtime by the receiving agent from the event's tick
+    sc = msgspec.structs.replace(sc, events=[EventSpec(t_s=0.5, action="link", edge=(3, 2), delay_ms=30.0,
+                                                       jitter_ms=20.0)])
     n_for = round(1.0 / sc.dt_s)  # `--for 1s`, in ticks
     replays = 3
     proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test-3", "--no-ghost")
@@ -266,7 +272,7 @@ def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path
     ooo = {(lk["src"], lk["dst"]): lk["channel"].get("dropped: out of order", 0) for lk in summary["links"]}
     print(f"replayed agent 2's seq {replayed_seq} {replays}×; dropped out of order per link: {ooo}")
     assert ooo[(2, 1)] == replays and ooo[(2, 3)] == replays
-    assert ooo[(1, 2)] > 0
-    assert all(v == 0 for e, v in ooo.items() if e not in ((2, 1), (2, 3), (1, 2)))
+    assert ooo[(1, 2)] > 0 and ooo[(3, 2)] > 0  # live and scripted jitter
+    assert all(v == 0 for e, v in ooo.items() if e not in ((2, 1), (2, 3), (1, 2), (3, 2)))
     coordinator_faults = [e["text"] for e in summary["events"] if e["source"] == "coordinator" and e["kind"] == "fault"]
     assert len(coordinator_faults) == 8, coordinator_faults
