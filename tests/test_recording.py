@@ -40,9 +40,11 @@ def _swarm(tmp_path: Path, *args: str, timeout: float = 120.0) -> subprocess.Com
 
 @pytest.fixture(scope="module")
 def faulted(tmp_path_factory):
-    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s."""
+    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s (and a scripted `link` event
+    that changes no decision: jitter 0 on a link without delay)."""
     tmp = tmp_path_factory.mktemp("faulted")
-    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3)])
+    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3),
+                     EventSpec(t_s=0.2, action="link", edge=(2, 3), jitter_ms=0.0)])
     proc, out = R.run(sc, tmp)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return sc, out, tmp
@@ -140,6 +142,7 @@ def test_scripted_fault_appears_at_its_time_and_in_the_link_states(faulted):
     events = {t[0]: int(k) for k, t in zip(ticks, texts, strict=True)}
     assert events["scripted fail 0→1 for 0.3 s"] == round(0.5 / sc.dt_s)
     assert events["scripted 0→1 healed after 0.3 s"] == round(0.8 / sc.dt_s)
+    assert events["scripted link 2→3: jitter_ms 0"] == round(0.2 / sc.dt_s)
     assert any(text.startswith("agent 0 joined") for text in events)
     # the delivered graph has 0 ⇝ 1 off exactly over the fault
     tr, _ = R.load(out)
