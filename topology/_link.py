@@ -7,6 +7,9 @@ t' + ⌈delay/dt⌉; at tick t the receiver uses the newest message that has arr
 one it used — once — and discards older ones that arrive late (out of order). A tick with no new arrival
 has a_kj = 0.
 
+A scripted `link` event changes the link's parameters for every message sent from its tick on, wherever the
+decision is taken (`InLink.advance` before each decision).
+
 Realtime semantics: the same decision per sequence number; a delivered message is released after its delay
 in wall time and then held as j's latest state while fresh.
 """

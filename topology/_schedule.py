@@ -118,10 +118,11 @@ def build_schedule(sc: Scenario) -> Schedule:
         sched = FixedSchedule(n, base)
     if s.kind == "markov":
         sched = MarkovSchedule(sched, s.mean_up_s, s.mean_down_s, sc.dt_s, sc.seed)
-    union = {(int(j), int(k)) for j, k in sched.union()}
-    for i, ev in enumerate(sc.events):
-        if ev.action == "link" and tuple(ev.edge) not in union:
-            raise ScenarioError(f"events[{i}].edge: [{ev.edge[0]}, {ev.edge[1]}] is not a link of the graph")
+    if any(ev.action == "link" for ev in sc.events):  # the union only then: a complete graph of 1,000 has 10⁶ links
+        union = {(int(j), int(k)) for j, k in sched.union()}
+        for i, ev in enumerate(sc.events):
+            if ev.action == "link" and tuple(ev.edge) not in union:
+                raise ScenarioError(f"events[{i}].edge: [{ev.edge[0]}, {ev.edge[1]}] is not a link of the graph")
     topology_events = tuple(ev for ev in sc.events if ev.action != "link")  # `link` acts on the channel (_link.py)
     if topology_events:
         sched = ScriptedSchedule(sched, topology_events, sc.dt_s)
