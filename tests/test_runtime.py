@@ -3,6 +3,7 @@ multicast off, free ports)."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -107,6 +108,53 @@ def test_lockstep_equals_reference_on_a_range_graph(tmp_path):
                        if j != k}
     assert 0 < sum(counted.values()) < len(counted) * sc.n_steps  # some links in range, some not
     np.testing.assert_array_equal(tr.adjacency, ~far & ~np.eye(sc.n_agents, dtype=bool))
+
+
+# scripted `link` events, each in a window where its link's class of the switching digraph (dwell 0.3 s) is on
+LINK_EVENTS = [{"t_s": 0.05, "action": "link", "edge": [0, 1], "loss": 0.5, "delay_ms": 20.0, "jitter_ms": 15.0},
+               {"t_s": 0.2, "action": "link", "edge": [0, 1], "loss": 0.0},  # patch again: the delay stays
+               {"t_s": 0.4, "action": "link", "edge": [1, 2], "loss": 0.4},
+               {"t_s": 0.65, "action": "link", "edge": [2, 3], "delay_ms": 30.0, "jitter_ms": 10.0}]
+
+
+@pytest.mark.parametrize("per_process", ["1", "3"])
+def test_lockstep_equals_reference_with_scripted_link_events(per_process, tmp_path):
+    """A scripted `link` (loss / delay / jitter from a tick on) is decided alike by the reference, by separate
+    agents and by hosted blocks; and it really changes what is delivered, from its tick."""
+    import msgspec
+
+    from swarm.scenario import Scenario
+
+    sc = R.scenario(LAW_SCENARIOS["se2_steering"], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
+    sc = msgspec.convert(msgspec.to_builtins(sc) | {"events": LINK_EVENTS}, Scenario)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", per_process)
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    tr, summary = assert_matches_reference(sc, out)
+    plain = run_reference(msgspec.structs.replace(sc, events=[]))
+    changed = np.flatnonzero((tr.adjacency != plain.adjacency).any(axis=(1, 2)))
+    print(f"delivered adjacency differs from the event-free run at ticks {changed.tolist()}")
+    assert len(changed) > 10, "the scripted link events changed (almost) nothing"
+    first = math.ceil(LINK_EVENTS[0]["t_s"] / sc.dt_s - 1e-9)  # the first tick starting at or after it
+    assert changed.min() >= first, "a link changed before its event"
+    by_link = {(lk["src"], lk["dst"]): lk["channel"] for lk in summary["links"]}
+    assert by_link[(1, 2)].get("dropped: loss", 0) > 0 and by_link[(0, 1)].get("dropped: loss", 0) > 0
+    assert by_link[(3, 4)].get("dropped: loss", 0) == 0
+
+
+def test_lockstep_on_the_switching_digraph_coordinates(tmp_path):
+    """The built-in lic-so3-switch, live: no delivered snapshot has a rooted spanning tree, the deliveries are
+    uniformly connected, and the swarm coordinates (the reference's t_eps is 15.2 s: 18 s leave a margin), equal
+    to the reference all along. Two hosted blocks of three, links across them over zenoh: 1,800 lockstep ticks in
+    a few seconds, where one process per agent takes twice as long."""
+    sc = R.scenario("lic-so3-switch", duration_s=18.0)
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "3", "--no-ghost")
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # 0: ran and coordinated
+    _, summary = assert_matches_reference(sc, out)
+    uc, conv = summary["uniform_connectivity"], summary["convergence"]
+    print(f"{uc['verdict']}; coordinated from t = {conv['t_coordinated_s']} s")
+    assert uc["snapshots"]["rooted"] == 0 and not uc["snapshots"]["any_rooted"]
+    assert uc["uniformly_connected"] and uc["common_roots"] == list(range(sc.n_agents))
+    assert conv["coordinated"] and conv["t_coordinated_s"] < sc.duration_s - 1.0
 
 
 def test_lockstep_equals_reference_through_a_router(tmp_path):
