@@ -84,7 +84,7 @@ class _Collector:
         self.world_lost = threading.Event()
         self.failure = ""
         self.lost: set[int] = set()
-        self.ever_lost: set[int] = set()  # a crashed process that the run survived is not the run's failure
+        self.ever_lost: set[int] = set()  # agents whose token went mid-run (see failed_children)
         self.stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.n_messages = 0
         self.t0 = time.monotonic()
@@ -537,8 +537,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         for log in logs:
             log.close()
     wall_s = time.monotonic() - t_wall0
-    bad_children = {name: c for name, c in codes.items() if c != 0 and name.replace("agent-", "") not in
-                    {str(k) for k in collector.ever_lost}}
+    bad_children = failed_children(codes, lost_agents=collector.ever_lost)
     traj = collector.trajectory() if collector.n_ticks else None
     summary: dict = {"run_id": run_id, "scenario": sc.name, "clock": clock, "zenoh_topology": topology,
                      "n_agents": sc.n_agents, "ticks": collector.n_ticks, "n_steps": sc.n_steps,
@@ -622,6 +621,14 @@ def _link_table(sc: Scenario, col: _Collector) -> dict:
                      {f"agent/{k}" for k in col.lost})
     return {"links": links, "latency_ms": _percentiles(latency), "rejected": rejected, "counters": other,
             "counters_missing": missing}
+
+
+def failed_children(codes: dict[str, int], *, lost_agents: set[int]) -> dict[str, int]:
+    """The children that failed the run. An agent killed by a signal mid-run (SIGKILL: the robot died) whose loss the
+    swarm saw and survived is an event of the run, not its failure; any child that exited non-zero on its own (an
+    error, a stall), or that had to be signalled at the stop, is."""
+    lost = {f"agent-{k}" for k in lost_agents}
+    return {name: c for name, c in codes.items() if c != 0 and not (c < 0 and name in lost)}
 
 
 def _stop_children(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int]:

@@ -335,3 +335,14 @@ def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
     assert any("outside" in k or "non-finite" in k for k in rejected["world"]), rejected["world"]
     tr, _ = R.load(out)
     assert np.isfinite(tr.g).all()
+
+
+def test_a_child_that_failed_fails_the_run_but_a_robot_that_died_does_not():
+    from coordinator._run import failed_children
+
+    codes = {"world": 0, "agent-0": 0, "agent-1": -9, "agent-2": 1, "agent-3": -15, "agents-4-5": -9}
+    # agent 1 was SIGKILLed mid-run and the swarm saw it go: an event of the run (the rest went on)
+    # agent 2 exited 1 by itself (an error); agent 3 had to be signalled at the stop; a hosted block died
+    assert failed_children(codes, lost_agents={1, 2}) == {"agent-2": 1, "agent-3": -15, "agents-4-5": -9}
+    assert failed_children(codes, lost_agents=set()) == {"agent-1": -9, "agent-2": 1, "agent-3": -15,
+                                                        "agents-4-5": -9}
