@@ -72,7 +72,7 @@ def find_run(run: str | None, *, runs_dir: Path = Path("runs")) -> dict:
 
 
 def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = None, run_id: str | None = None,
-               timeout_s: float = 5.0) -> str:
+               timeout_s: float = 5.0, zenoh_config: str | None = None) -> str:
     """Deliver a fault to the coordinator of a running swarm; returns its acknowledgement."""
     from swarm.transport import LivelinessWatcher, ZenohOptions, open_session
 
@@ -85,10 +85,12 @@ def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = N
         raise LookupError("with -e ENDPOINT, also give --run RUN_ID")
     if secret_hex is None:
         raise LookupError(f"the run secret: set ${SECRET_ENV} (runs/<run-id>/run.json, coordinator host)")
+    if zenoh_config is not None and not Path(zenoh_config).is_file():
+        raise ValueError(f"--zenoh-config: no file {zenoh_config}")
     keys = Keys(run_id)
     key = keys.control("fault")
     payload = Channel(Fault, secret=bytes.fromhex(secret_hex) if secret_hex else None).encode(fault, key=key)
-    with open_session(ZenohOptions(mode="client", connect=[endpoint])) as session:
+    with open_session(ZenohOptions(mode="client", connect=[endpoint], config_file=zenoh_config)) as session:
         with LivelinessWatcher(session, keys.alive_all("coordinator")) as watcher:
             watcher.wait_alive([keys.alive("coordinator")], timeout=timeout_s)
         replies = list(session.get(key, payload=payload, timeout=timeout_s))

@@ -325,7 +325,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
               external: bool = False, show_status: bool = True,
               extra_env: dict | None = None, view: bool = False, ghost: bool = True,
-              record: bool = True, agents_per_process: int = 1) -> RunResult:
+              record: bool = True, agents_per_process: int = 1, zenoh_config: str | Path | None = None) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -333,6 +333,10 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         raise ValueError(f"--topology: peer or router, not {topology!r}")
     if agents_per_process < 1:
         raise ValueError(f"--agents-per-process: at least 1, got {agents_per_process}")
+    if zenoh_config is not None:
+        zenoh_config = Path(zenoh_config).resolve()  # the children may not share this working directory's view
+        if not zenoh_config.is_file():
+            raise ValueError(f"--zenoh-config: no file {zenoh_config}")
     run_id = run_id or make_run_id(sc)
     out = Path(out_dir) if out_dir else Path("runs") / run_id
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -346,15 +350,20 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     if external and SECRET_ENV not in os.environ:
         raise ValueError(f"--external: set ${SECRET_ENV} to the secret the world and agents were given")
     seed_endpoint = listen or (join[0] if external else free_tcp_endpoint())
+    # a zenoh config file (TLS, access control) is every process's base: this one's and each child's
+    conf = str(zenoh_config) if zenoh_config is not None else None
+    child_conf = ["--zenoh-config", conf] if conf else []
     if external and not listen:
-        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join)
+        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join, config_file=conf)
         child_z = []
     elif topology == "router":
-        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join)
-        child_z = ["-m", "client", "-e", seed_endpoint]
+        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join, config_file=conf)
+        child_z = ["-m", "client", "-e", seed_endpoint, *child_conf]
     else:
-        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join)
-        child_z = ["-m", "peer", "-e", seed_endpoint, "-l", "tcp/127.0.0.1:0"]
+        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join, config_file=conf)
+        # the peers' own links speak the seed's protocol: a tls/ run must not mesh its children over plain tcp/
+        proto = seed_endpoint.split("/", 1)[0]
+        child_z = ["-m", "peer", "-e", seed_endpoint, "-l", f"{proto}/127.0.0.1:0", *child_conf]
     status = _Status(enabled=show_status)
     t_wall0 = time.monotonic()
     interrupted = threading.Event()

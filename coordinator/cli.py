@@ -190,7 +190,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
                            topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
                            view=args.view, ghost=not args.no_ghost, external=args.external,
-                           agents_per_process=args.agents_per_process)
+                           agents_per_process=args.agents_per_process, zenoh_config=args.zenoh_config)
     except ValueError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return 2
@@ -263,7 +263,10 @@ def _cmd_fault(args: argparse.Namespace) -> int:
         return 2
     fault = Fault(v=SCHEMA_VERSION, action=args.command, edge=edge, for_s=for_s, **kw)
     try:
-        ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run)
+        ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run, zenoh_config=args.zenoh_config)
+    except ValueError as exc:  # bad input: like a bad edge above
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return 2
     except (LookupError, TimeoutError) as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 3
@@ -341,6 +344,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         "they must share $LIESWARM_SECRET and the run id")
     s.add_argument("--agents-per-process", type=int, default=1, metavar="M",
                    help="host M agents in each agent process (`swarm agent --ids`; default 1: one process each)")
+    s.add_argument("--zenoh-config", metavar="FILE",
+                   help="a zenoh JSON5 config file (TLS certificates, access control) under the coordinator's and "
+                        "every child's own flags; passed on to each child")
     s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
     s.add_argument("--no-ghost", action="store_true",
                    help="do not draw the reference run of the same scenario as a faint ghost")
@@ -385,6 +391,8 @@ def _build_parser() -> argparse.ArgumentParser:
             s.add_argument("--jitter", metavar="DURATION")
         s.add_argument("--run", help="run id (default: the most recent running swarm under runs/)")
         s.add_argument("-e", "--connect", metavar="ENDPOINT", help="the run's zenoh endpoint (with --run)")
+        s.add_argument("--zenoh-config", metavar="FILE",
+                       help="a zenoh JSON5 config file to join the run with (e.g. the CA of a tls/ run)")
         s.set_defaults(func=_cmd_fault)
 
     s = sub.add_parser("router", help="a zenoh router for multi-host runs (default listen tcp/0.0.0.0:7447)")

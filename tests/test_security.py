@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 import subprocess
 
+import msgspec
 import numpy as np
+import pytest
 
 from swarm.transport import LivelinessWatcher, ZenohOptions, free_tcp_endpoint, open_session
 from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Keys, State, flat
@@ -85,3 +89,61 @@ def test_a_process_without_the_secret_refuses_to_start_with_a_clear_error(tmp_pa
     assert proc.returncode == 2, proc.stderr
     assert "LIESWARM_SECRET" in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
 
+
+
+def _tls_material(d) -> dict:
+    """A throwaway CA and one certificate for 127.0.0.1 signed by it (EC keys: milliseconds to make)."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    f = {name: str(d / f"{name}.pem") for name in ("ca", "ca-key", "node", "node-key")}
+    (d / "node.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    for cmd in (["req", "-x509", *ec, "-keyout", f["ca-key"], "-out", f["ca"], "-days", "1", "-subj", "/CN=test-ca"],
+                ["req", *ec, "-keyout", f["node-key"], "-out", str(d / "node.csr"), "-subj", "/CN=localhost"],
+                ["x509", "-req", "-in", str(d / "node.csr"), "-CA", f["ca"], "-CAkey", f["ca-key"],
+                 "-CAcreateserial", "-out", f["node"], "-days", "1", "-extfile", str(d / "node.ext")]):
+        subprocess.run(["openssl", *cmd], check=True, capture_output=True, timeout=30)
+    return f
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make a throwaway CA")
+def test_a_lockstep_run_over_tls_coordinates_and_a_client_without_the_ca_is_refused(tmp_path):
+    """`swarm run --listen tls/… --zenoh-config FILE`: every process (coordinator, world, agents, a fault command)
+    joins over TLS only — the config allows no other protocol — and the run coordinates; a zenoh client that
+    lacks the CA cannot connect."""
+    import zenoh
+
+    tls = _tls_material(tmp_path)
+    config = tmp_path / "tls.json5"
+    config.write_text(json.dumps({"transport": {"link": {"protocols": ["tls"], "tls": {
+        "root_ca_certificate": tls["ca"], "listen_private_key": tls["node-key"], "listen_certificate": tls["node"]}}}}))
+    sc = R.scenario("tc-general-so3-ring", n_agents=4, duration_s=8.0, seed=SEED)
+    sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
+    endpoint = "tls/127.0.0.1:" + free_tcp_endpoint().rsplit(":", 1)[1]
+    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "tls-run", "--listen", endpoint,
+                       "--zenoh-config", str(config), "--no-ghost")
+    lines = _Lines(proc)
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):
+            open_session(ZenohOptions(mode="client", connect=[endpoint])).close()  # the system's CAs only
+        # the fault commands take the same file: a no-op heal, acknowledged over TLS
+        ack = subprocess.run(R.swarm_cmd("heal", "--run", str(out), "--zenoh-config", str(config)), capture_output=True,
+                             text=True, timeout=60, env=R.env(tmp_path), cwd=R.ROOT)
+        assert ack.returncode == 0 and ack.stdout.startswith("ok: heal every link"), ack.stdout + ack.stderr
+        assert proc.wait(timeout=120) == 0, lines.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert summary["convergence"]["coordinated"], summary["convergence"]
+    assert summary["ticks"] == sc.n_steps and summary["failure"] is None
+    logs = "".join(p.read_text() for p in (out / "logs").iterdir())
+    assert "Traceback" not in logs, logs
+
+
+def test_zenoh_config_that_does_not_exist_is_a_one_line_error(tmp_path):
+    path = R.write(R.scenario("lic-se2-ring", n_agents=2, duration_s=1.0), tmp_path)
+    for cmd in (["run", str(path), "--out", str(tmp_path / "run")], ["heal", "--run", "x", "-e", free_tcp_endpoint()]):
+        proc = subprocess.run(R.swarm_cmd(*cmd, "--zenoh-config", str(tmp_path / "missing.json5")), capture_output=True,
+                              text=True, timeout=60, env=R.env(tmp_path) | {"LIESWARM_SECRET": "ab" * 32}, cwd=R.ROOT)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+        assert "--zenoh-config: no file" in proc.stderr and "missing.json5" in proc.stderr, proc.stderr
