@@ -6,6 +6,7 @@ import json
 import re
 import subprocess
 import threading
+import time
 
 import numpy as np
 
@@ -23,30 +24,50 @@ def _swarm(tmp_path, *args) -> subprocess.CompletedProcess:
 
 
 class _Ticks:
-    """Follows the run's world/tick feed over zenoh, to wait for a tick instead of sleeping."""
+    """Follows the run's world/tick feed over zenoh, to wait for a tick instead of sleeping. With `record`, it also
+    keeps every tick, pose and command it hears, in arrival order: (monotonic s, message) in `ticks`, `poses`, `cmds`.
+    """
 
-    def __init__(self, sc, info):
+    def __init__(self, sc, info, *, record: bool = False):
         self.cond = threading.Condition()
         self.tick = -1
-        ch = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
-                          secret=bytes.fromhex(info["secret"]))["tick"]
+        self.ticks: list = []
+        self.poses: list = []
+        self.cmds: list = []
+        chs = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
+                           secret=bytes.fromhex(info["secret"]), n_steps=sc.n_steps)
         self.session = open_session(ZenohOptions(mode="client", connect=[info["endpoint"]]))
+        keys = Keys(info["run_id"])
 
         def on_tick(sample):
-            msg = ch.decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+            msg = chs["tick"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
             if msg is not None:
                 with self.cond:
                     self.tick = max(self.tick, msg.tick)
+                    if record:
+                        self.ticks.append((time.monotonic(), msg))
                     self.cond.notify_all()
 
-        self.sub = self.session.declare_subscriber(Keys(info["run_id"]).world_tick, on_tick)
+        def keeper(channel, into):
+            def on_sample(sample):
+                msg = chs[channel].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
+                if msg is not None:
+                    with self.cond:
+                        into.append((time.monotonic(), msg))
+            return on_sample
+
+        self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
+        if record:
+            self.subs += [self.session.declare_subscriber(keys.pose("*"), keeper("pose", self.poses)),
+                          self.session.declare_subscriber(keys.cmd("*"), keeper("cmd", self.cmds))]
 
     def wait(self, tick: int, timeout: float = 30.0) -> None:
         with self.cond:
             assert self.cond.wait_for(lambda: self.tick >= tick, timeout=timeout), f"tick {tick} never came"
 
     def close(self):
-        self.sub.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
         self.session.close()
 
 

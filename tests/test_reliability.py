@@ -96,14 +96,21 @@ def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
     assert summary["convergence"]["coordinated"], summary["convergence"]
 
 
+def _after_largest_gap(log: list) -> int:
+    """The index of the first message after the longest silence in an arrival-ordered (monotonic s, msg) log."""
+    return int(np.argmax(np.diff([t for t, _ in log]))) + 1
+
+
 def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
+    from sim_world._dynamics import integrate
+
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=8.0, seed=SEED)
     proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-world")
     lines = _Lines(proc)
     ticks = None
     try:
         lines.wait_for("coordinator: start", timeout=60)
-        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()), record=True)
         ticks.wait(200)
         os.kill(_pid_of("rel-world", "world"), signal.SIGKILL)
         lines.wait_for("world restarted from its checkpoint", timeout=10)
@@ -114,10 +121,70 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
             ticks.close()
         if proc.poll() is None:
             proc.kill()
-    _, summary = R.load(out)
+    tr, summary = R.load(out)
     assert summary["ticks"] == sc.n_steps
     assert summary["convergence"]["coordinated"]
     assert _wait_gone("rel-world", timeout_s=5) == []
+    c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
+    # The outage, as the test's own subscriber heard it: the longest silence of the world's poses.
+    poses, cmds = ticks.poses, ticks.cmds
+    j = _after_largest_gap(poses)
+    t_down, t_up = poses[j - 1][0], poses[j][0]
+    last_pose = max(m.tick for _, m in poses[:j])
+    during = [m for t, m in cmds if t_down < t < t_up]
+    per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
+    print(f"world down {t_up - t_down:.2f} s: last pose tick {last_pose}, resumed from tick {c}; commands heard "
+          f"meanwhile {per_agent}, ticks {sorted({m.tick for m in during})}")
+    assert t_up - t_down > 0.3  # a new interpreter, numpy and a zenoh session: well over 30 ticks of silence
+    # No agent commanded on stale data while the world was down: at most the answers to the dead world's last
+    # poses were still in flight, all computed from poses it had sent (an agent commanding on regardless would
+    # have sent one per period, ≥ 30 here).
+    assert all(m.tick <= last_pose for m in during), sorted(m.tick for m in during)
+    assert max(per_agent.values()) <= 2, per_agent
+    # The restarted world's first poses are its checkpointed state: the dead world's tick c - 1 advanced by the
+    # commands that world applied over it — the trajectory is continuous across the restart, to one tick's motion.
+    old = {m.tick: m for _, m in ticks.ticks if m.tick == c - 1}
+    assert c - 1 in old, "the dead world's last checkpointed tick was not heard"
+    G, d, n = sc.lie_group(), sc.lie_group().matrix_dim, sc.n_agents
+    g_ckpt = integrate(G, np.asarray(old[c - 1].g).reshape(n, d, d), np.asarray(old[c - 1].xi).reshape(n, -1),
+                       dt_s=sc.dt_s)
+    first = {}
+    for _, m in poses[j:]:
+        first.setdefault(m.agent, m)
+    assert sorted(first) == list(range(n)) and {m.tick for m in first.values()} == {c}, first
+    for k, m in first.items():
+        np.testing.assert_allclose(np.asarray(m.g).reshape(d, d), g_ckpt[k], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tr.g[c], g_ckpt, rtol=0, atol=1e-12)  # and so is the recording at tick c
+
+
+def test_killed_world_ends_a_lockstep_run_with_a_clear_message_not_a_hang(tmp_path):
+    """A lockstep tick barrier cannot be resumed: the run fails at once, naming the world, and every process ends."""
+    import msgspec
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=30.0, seed=SEED)
+    # the agents' own pose timeout (2 × stall) must not be what ends the run: the coordinator names the world first
+    sc = msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime, stall_timeout_s=5.0))
+    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "rel-world-lockstep", "--no-ghost")
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(50)
+        os.kill(_pid_of("rel-world-lockstep", "world"), signal.SIGKILL)
+        t0 = time.monotonic()
+        assert proc.wait(timeout=30) == 3, lines.text()
+        print(f"lockstep run ended {time.monotonic() - t0:.1f} s after the world's SIGKILL")
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert re.fullmatch(r"the world (exited with code -9|process is gone)", summary["failure"]), summary["failure"]
+    assert "FAILED: the world" in lines.text() and "restart" not in lines.text(), lines.text()
+    assert summary["ticks"] < sc.n_steps
+    assert _wait_gone("rel-world-lockstep", timeout_s=10) == []
 
 
 def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
