@@ -1,16 +1,31 @@
-"""10,000 hostile payloads on every key of a live run: nothing crashes, every one is rejected and counted by
-every process that hears it, and the run still coordinates."""
+"""10,000 hostile payloads spread over every key of a live run (a hosted block's keys and the fault channel
+included): nothing crashes, every one is rejected and counted by every process that hears it, and the run still
+coordinates."""
 
 from __future__ import annotations
 
-import json
+import subprocess
 from collections import Counter
 
 import msgspec
 import numpy as np
 
 from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, free_tcp_endpoint, open_session
-from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Control, Event, Keys, Pose, State, WorldTick
+from swarm.wire import (
+    SCHEMA_VERSION,
+    Channel,
+    Cmd,
+    CmdBatch,
+    Control,
+    Event,
+    Fault,
+    Keys,
+    Pose,
+    PoseBatch,
+    State,
+    StateBatch,
+    WorldTick,
+)
 from tests import _runs as R
 from tests.test_runtime import _Lines, _spawn
 
@@ -21,13 +36,18 @@ N_PAYLOADS = 10_000
 print(f"test_fuzz seed {SEED}, {N_PAYLOADS} payloads")
 
 
-def _hostile(rng: np.random.Generator, key: str, signer: Channel, n_agents: int, n_steps: int) -> bytes:
-    """One malformed payload for `key`: random bytes, bad signatures, truncation, wrong tags, NaN/Inf, wrong
-    lengths, non-orthogonal rotations, absurd counters, a sender id that does not match the key."""
+def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, n_agents: int, n_steps: int,
+             *, agent: int, block: tuple[int, int]) -> bytes:
+    """One malformed payload for `key` (carrying `channel`): random bytes, bad signatures, truncation, wrong tags,
+    NaN/Inf, wrong lengths, non-orthogonal rotations, absurd counters, a sender id that does not match the key,
+    batches naming agents outside their block, faults no agent could apply. `agent` is the one the key names,
+    `block` the hosted block a batch key names."""
     nan, inf = float("nan"), float("inf")
     eye = tuple(np.eye(3).ravel().tolist())
     kind = int(rng.integers(0, 11))
-    agent = 1
+    other = (agent + 1) % n_agents
+    lo, hi = block
+    ids, outside = (lo, hi), (hi + 1, hi + 2)
     good_state = State(v=V, agent=agent, tick=3, t_s=0.03, stamp_ns=0, seq=3, g=eye, aux=(0.1, 0.2, 0.3),
                        xi=(0.0,) * 3)
 
@@ -50,89 +70,153 @@ def _hostile(rng: np.random.Generator, key: str, signer: Channel, n_agents: int,
         wrong = {"pose": Event(v=V, source="x", kind="y", t_s=0.0, text="z"),
                  "state": Cmd(v=V, agent=agent, tick=1, seq=1, xi=(0.0,) * 3, used=()),
                  "cmd": Pose(v=V, agent=agent, tick=1, t_s=0.0, g=eye),
-                 "tick": good_state, "run": good_state, "events": good_state}
-        channel = "pose" if "/pose/" in key else key.rsplit("/", 1)[-1]
+                 "poses": Pose(v=V, agent=lo, tick=1, t_s=0.0, g=eye), "states": good_state,
+                 "cmds": Cmd(v=V, agent=lo, tick=1, seq=1, xi=(0.0,) * 3, used=()),
+                 "fault": Control(v=V, command="stop", t_wall_ns=0),
+                 "tick": good_state, "run": good_state, "event": good_state}
         return sign(wrong[channel])  # a valid message of the wrong type for this channel
     bad = [nan, inf, -inf][int(rng.integers(0, 3))]
-    if key.endswith("/state"):
+    z3 = (0.0,) * 3
+    if channel == "state":
         variants = {
-            5: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(bad, 0.0, 0.0), xi=(0.0,) * 3),
-            6: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 7, xi=(0.0,) * 3),
+            5: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(bad, 0.0, 0.0), xi=z3),
+            6: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 7, xi=z3),
             7: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=tuple((2 * np.eye(3)).ravel().tolist()),
-                     aux=(0.0,) * 3, xi=(0.0,) * 3),
-            8: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=2**62, g=eye, aux=(0.0,) * 3, xi=(0.0,) * 3),
-            9: State(v=V, agent=(agent + 1) % n_agents, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 3,
-                     xi=(0.0,) * 3),
-            10: State(v=7, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=(0.0,) * 3, xi=(0.0,) * 3)}
-    elif key.endswith("/cmd"):
+                     aux=z3, xi=z3),
+            8: State(v=V, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=2**62, g=eye, aux=z3, xi=z3),
+            9: State(v=V, agent=other, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=z3, xi=z3),
+            10: State(v=7, agent=agent, tick=3, t_s=0.0, stamp_ns=0, seq=3, g=eye, aux=z3, xi=z3)}
+    elif channel == "cmd":
         variants = {5: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(bad, 0.0, 0.0), used=()),
                     6: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(0.0,) * 6, used=()),
-                    7: Cmd(v=V, agent=agent, tick=3, seq=3, xi=(0.0,) * 3, used=(99,)),
-                    8: Cmd(v=V, agent=agent, tick=n_steps + 5, seq=3, xi=(0.0,) * 3, used=()),
-                    9: Cmd(v=V, agent=2, tick=3, seq=3, xi=(0.0,) * 3, used=()),
-                    10: Cmd(v=V, agent=-1, tick=3, seq=3, xi=(0.0,) * 3, used=())}
-    elif "/pose/" in key:
+                    7: Cmd(v=V, agent=agent, tick=3, seq=3, xi=z3, used=(99,)),
+                    8: Cmd(v=V, agent=agent, tick=n_steps + 5, seq=3, xi=z3, used=()),
+                    9: Cmd(v=V, agent=other, tick=3, seq=3, xi=z3, used=()),
+                    10: Cmd(v=V, agent=-1, tick=3, seq=3, xi=z3, used=())}
+    elif channel == "pose":
         variants = {5: Pose(v=V, agent=agent, tick=3, t_s=bad, g=eye),
                     6: Pose(v=V, agent=agent, tick=3, t_s=0, g=eye[:4]),
                     7: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
-                    8: Pose(v=V, agent=agent, tick=-4, t_s=0.0, g=eye), 9: Pose(v=V, agent=3, tick=3, t_s=0.0, g=eye),
+                    8: Pose(v=V, agent=agent, tick=-4, t_s=0.0, g=eye),
+                    9: Pose(v=V, agent=other, tick=3, t_s=0.0, g=eye),
                     10: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=(bad,) * 9)}
-    elif key.endswith("/tick"):
+    elif channel == "poses":
+        variants = {5: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=(bad,) * 18),
+                    6: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=eye),
+                    7: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=eye + tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
+                    8: PoseBatch(v=V, tick=3, t_s=0.0, agents=outside, g=eye * 2),
+                    9: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids[::-1], g=eye * 2),
+                    10: PoseBatch(v=V, tick=n_steps + 5, t_s=0.0, agents=ids, g=eye * 2)}
+    elif channel == "states":
+        def states(**kw):
+            return StateBatch(**(dict(v=V, tick=3, t_s=0.0, stamp_ns=0, agents=ids, seq=(3, 3), g=eye * 2,
+                                      aux=(0.0,) * 6, xi=(0.0,) * 6) | kw))
+        variants = {5: states(aux=(bad,) + (0.0,) * 5), 6: states(seq=(3,)), 7: states(g=eye + (2.0,) * 9),
+                    8: states(agents=outside), 9: states(seq=(3, 2**62)), 10: states(v=7)}
+    elif channel == "cmds":
+        def cmds(**kw):
+            return CmdBatch(**(dict(v=V, tick=3, seq=3, agents=ids, xi=(0.0,) * 6, used=((), ())) | kw))
+        variants = {5: cmds(xi=(bad,) + (0.0,) * 5), 6: cmds(xi=z3), 7: cmds(used=((99,), ())),
+                    8: cmds(agents=outside), 9: cmds(used=((),)), 10: cmds(tick=-1)}
+    elif channel == "fault":
+        variants = {5: Fault(v=V, action="explode"), 6: Fault(v=V, action="kill", agent=99),
+                    7: Fault(v=V, action="fail", edge=(1, 1)), 8: Fault(v=V, action="fail"),
+                    9: Fault(v=V, action="fail", edge=(0, 1), for_s=bad), 10: Fault(v=V, action="link", edge=(0, 1),
+                                                                                    loss=2.0)}
+    elif channel == "tick":
         variants = {k: WorldTick(v=V, tick=3, t_s=0.0, g=(bad,) * (9 * n_agents), xi=(0.0,) * (3 * n_agents),
                                  alive=(), edges=()) for k in (5, 6, 7, 8)}
         variants |= {9: WorldTick(v=V, tick=3, t_s=0.0, g=(0.0,), xi=(), alive=(), edges=()),
                      10: WorldTick(v=V, tick=2**62, t_s=0.0, g=eye * n_agents, xi=(0.0,) * (3 * n_agents),
                                    alive=(), edges=())}
-    elif key.endswith("/run"):
+    elif channel == "run":
         variants = {k: Control(v=V + 1, command="stop", t_wall_ns=0) for k in range(5, 11)}  # a future schema
     else:
         variants = {k: Event(v=0, source="x", kind="lost", t_s=0.0, text="") for k in range(5, 11)}
     return sign(variants[kind])
 
 
-def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path):
+def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, monkeypatch):
+    """Every key of a live realtime run that mixes a hosted block (agents 0-1 in one process) with agents 2 and
+    3 on their own, the fault channel included (as the agents hear it, and as queries to the coordinator)."""
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
-    endpoint = free_tcp_endpoint()
-    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fuzz10k", "--listen", endpoint)
+    secret = "5a" * 32
+    monkeypatch.setenv("LIESWARM_SECRET", secret)  # the children's, and the coordinator's (R.env copies it)
+    run_id, endpoint = "fuzz10k", free_tcp_endpoint()
+    path = R.write(sc, tmp_path)
+    common = [str(path), "--run-id", run_id, "--clock", "realtime", "-m", "peer", "-e", endpoint, "-l",
+              "tcp/127.0.0.1:0"]
+    children = {name: subprocess.Popen(R.swarm_cmd(*cmd, *common), env=R.env(tmp_path), cwd=R.ROOT,
+                                       stdout=open(tmp_path / f"{name.replace('/', '-')}.log", "w"),
+                                       stderr=subprocess.STDOUT)
+                for name, cmd in (("world", ["world"]), ("host/0-1", ["agent", "--ids", "0-1"]),
+                                  ("agent/2", ["agent", "--id", "2"]), ("agent/3", ["agent", "--id", "3"]))}
+    proc, out = _spawn(sc, tmp_path, "--external", "--run-id", run_id, "--listen", endpoint, "--clock", "realtime",
+                       "--no-ghost")
     lines = _Lines(proc)
-    keys = Keys("fuzz10k")
-    targets = [keys.pose(1), keys.state(1), keys.cmd(1), keys.world_tick, keys.control("run"), keys.events]
-    listeners = {keys.pose(1): ["agent/1"], keys.state(1): ["coordinator", "agent/0", "agent/2"],
-                 keys.cmd(1): ["world", "coordinator"], keys.world_tick: ["coordinator"],
-                 keys.control("run"): ["world", "coordinator", "agent/0", "agent/1", "agent/2", "agent/3"],
-                 keys.events: ["coordinator"]}
+    keys = Keys(run_id)
+    fault = keys.control("fault")
+    everyone = ["world", "coordinator", "host/0-1", "agent/2", "agent/3"]
+    # (key, how it is sent) → (channel, the processes that hear it); ring 0 ⇄ 1 ⇄ 2 ⇄ 3 ⇄ 0
+    targets = {(keys.pose(2), "put"): ("pose", ["agent/2"]),
+               (keys.state(2), "put"): ("state", ["coordinator", "agent/3", "host/0-1"]),
+               (keys.cmd(2), "put"): ("cmd", ["world", "coordinator"]),
+               (keys.poses("0-1"), "put"): ("poses", ["host/0-1"]),
+               (keys.hosted_state("0-1"), "put"): ("states", ["coordinator", "agent/2", "agent/3"]),
+               (keys.hosted_cmd("0-1"), "put"): ("cmds", ["world", "coordinator"]),
+               (keys.world_tick, "put"): ("tick", ["coordinator"]),
+               (keys.control("run"), "put"): ("run", everyone),
+               (fault, "put"): ("fault", ["host/0-1", "agent/2", "agent/3"]),
+               (fault, "get"): ("fault", ["coordinator"]),  # `swarm fail` and co. query the coordinator
+               (keys.events, "put"): ("event", ["coordinator"])}
     rng = np.random.default_rng(SEED)
     sent: Counter = Counter()
+    replies: Counter = Counter()
     try:
-        lines.wait_for("coordinator: start", timeout=60)
-        signer = Channel(State, secret=bytes.fromhex(json.loads((out / "run.json").read_text())["secret"]))
+        lines.wait_for("coordinator: start", timeout=120)
+        signer = Channel(State, secret=bytes.fromhex(secret))
         with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
             with LivelinessWatcher(s, keys.alive_all()) as watcher:
-                watcher.wait_alive([keys.alive("world")] + [keys.alive("agent", k) for k in range(4)], timeout=20)
-            pubs = {key: declare_publisher(s, key, congestion="block") for key in targets}  # lose none of them
+                watcher.wait_alive([keys.alive("world"), keys.alive("coordinator"), keys.alive("host", "0-1"),
+                                    keys.alive("agent", 2), keys.alive("agent", 3)], timeout=20)
+            pubs = {key: declare_publisher(s, key, congestion="block") for key, how in targets if how == "put"}
+            order = list(targets)
             for i in range(N_PAYLOADS):
-                key = targets[i % len(targets)]
-                pubs[key].put(_hostile(rng, key, signer, sc.n_agents, sc.n_steps))
-                sent[key] += 1
+                key, how = order[i % len(order)]
+                payload = _hostile(rng, targets[key, how][0], key, signer, sc.n_agents, sc.n_steps, agent=2,
+                                   block=(0, 1))
+                if how == "put":
+                    pubs[key].put(payload)  # lose none of them
+                else:
+                    for reply in s.get(key, payload=payload, timeout=10.0):
+                        replies[(reply.ok or reply.err).payload.to_bytes().decode().split(" (")[0]] += 1
+                sent[key, how] += 1
             for p in pubs.values():
                 p.undeclare()
         assert proc.wait(timeout=90) == 0, lines.text()
+        codes = {name: c.wait(timeout=30) for name, c in children.items()}
+        assert set(codes.values()) == {0}, (codes, [p.read_text()[-2000:] for p in tmp_path.glob("*.log")])
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        for p in (proc, *children.values()):
+            if p.poll() is None:
+                p.kill()
     _, summary = R.load(out)
-    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
     assert summary["convergence"]["coordinated"], summary["convergence"]
+    assert summary["counters_missing"] == [], summary["counters_missing"]
+    assert replies == {"error: rejected": sent[fault, "get"]}, replies  # every query answered, none obeyed
     rejected = summary["rejected"]
     reasons: Counter = Counter()
-    for key, who in listeners.items():
+    for (key, how), (_, who) in targets.items():
         for process in who:
-            # the world also drops genuine commands of agent 1 computed from a stale pose: a policy, not fuzz
+            # the world also drops genuine commands computed from a stale pose: a policy, not fuzz
             counts = {k: n for k, n in rejected.get(process, {}).items()
                       if k.startswith(key + " [") and "stale pose" not in k}
             reasons.update({k.split(" [", 1)[1].rstrip("]"): n for k, n in counts.items()})
-            assert sum(counts.values()) == sent[key], (process, key, sent[key], counts)
-    print(f"sent {sum(sent.values())}; rejections by reason: {dict(reasons)}")
+            # the fault key is heard both ways: the agents count the puts, the coordinator the queries
+            assert sum(counts.values()) == sent[key, how], (process, key, how, sent[key, how], counts)
+    print(f"sent {sum(sent.values())} over {len(targets)} keys and ways; rejections by reason: {dict(reasons)}")
     for reason in ("bad signature", "malformed", "wrong type", "non-finite", "length", "invalid pose",
-                   "counter beyond the run", "agent id does not match key", "schema version"):
+                   "counter beyond the run", "agent id does not match key", "schema version",
+                   "agent id outside the key's block", "agent ids not increasing", "neighbour id",
+                   "negative counter", "unknown fault action", "self-loop", "fail needs an edge", "loss must be ≤ 1"):
         assert any(reason in r for r in reasons), f"no payload was rejected for {reason!r}"
