@@ -44,6 +44,7 @@ def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, 
     `block` the hosted block a batch key names."""
     nan, inf = float("nan"), float("inf")
     eye = tuple(np.eye(3).ravel().tolist())
+    flip = tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())  # orthogonal, det −1: not a rotation
     kind = int(rng.integers(0, 11))
     other = (agent + 1) % n_agents
     lo, hi = block
@@ -96,14 +97,14 @@ def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, 
     elif channel == "pose":
         variants = {5: Pose(v=V, agent=agent, tick=3, t_s=bad, g=eye),
                     6: Pose(v=V, agent=agent, tick=3, t_s=0, g=eye[:4]),
-                    7: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
+                    7: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=flip),
                     8: Pose(v=V, agent=agent, tick=-4, t_s=0.0, g=eye),
                     9: Pose(v=V, agent=other, tick=3, t_s=0.0, g=eye),
                     10: Pose(v=V, agent=agent, tick=3, t_s=0.0, g=(bad,) * 9)}
     elif channel == "poses":
         variants = {5: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=(bad,) * 18),
                     6: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=eye),
-                    7: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=eye + tuple(np.diag([1.0, 1.0, -1.0]).ravel().tolist())),
+                    7: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids, g=eye + flip),
                     8: PoseBatch(v=V, tick=3, t_s=0.0, agents=outside, g=eye * 2),
                     9: PoseBatch(v=V, tick=3, t_s=0.0, agents=ids[::-1], g=eye * 2),
                     10: PoseBatch(v=V, tick=n_steps + 5, t_s=0.0, agents=ids, g=eye * 2)}
