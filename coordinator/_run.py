@@ -325,7 +325,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
               external: bool = False, show_status: bool = True,
               extra_env: dict | None = None, view: bool = False, ghost: bool = True,
-              record: bool = True, agents_per_process: int = 1, zenoh_config: str | Path | None = None) -> RunResult:
+              record: bool = True, agents_per_process: int = 1, zenoh_config: str | Path | None = None,
+              multicast_scouting: bool = False) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -353,14 +354,17 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     # a zenoh config file (TLS, access control) is every process's base: this one's and each child's
     conf = str(zenoh_config) if zenoh_config is not None else None
     child_conf = ["--zenoh-config", conf] if conf else []
+    # multicast scouting: off unless asked for, and then for every process of the run alike
+    child_conf += ["--multicast-scouting"] if multicast_scouting else []
+    z = {"config_file": conf, "multicast_scouting": multicast_scouting}
     if external and not listen:
-        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join, config_file=conf)
+        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join, **z)
         child_z = []
     elif topology == "router":
-        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join, config_file=conf)
+        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join, **z)
         child_z = ["-m", "client", "-e", seed_endpoint, *child_conf]
     else:
-        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join, config_file=conf)
+        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join, **z)
         # the peers' own links speak the seed's protocol: a tls/ run must not mesh its children over plain tcp/
         proto = seed_endpoint.split("/", 1)[0]
         child_z = ["-m", "peer", "-e", seed_endpoint, "-l", f"{proto}/127.0.0.1:0", *child_conf]

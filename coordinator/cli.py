@@ -198,7 +198,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
                            topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
                            view=args.view, ghost=not args.no_ghost, external=args.external,
-                           agents_per_process=args.agents_per_process, zenoh_config=args.zenoh_config)
+                           agents_per_process=args.agents_per_process, zenoh_config=args.zenoh_config,
+                           multicast_scouting=args.multicast_scouting)
     except ValueError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return 2
@@ -344,9 +345,10 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--run-id", help="default: <scenario>-<date>-<time>-<random>")
     s.add_argument("--zenoh-topology", choices=["peer", "router"], default="peer",
                    help="peer: meshed peers (default); router: the coordinator hosts a router, children are clients")
-    s.add_argument("--listen", metavar="ENDPOINT",
+    s.add_argument("-l", "--listen", metavar="ENDPOINT",
                    help="the coordinator's zenoh endpoint that children (and remote agents) connect to "
-                        "(default: a free tcp port on 127.0.0.1)")
+                        "(default: a free tcp port on 127.0.0.1); the zenoh mode of each process follows "
+                        "--zenoh-topology")
     s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
                    help="join an existing zenoh network as well (another run, a site router); repeatable")
     s.add_argument("--external", action="store_true",
@@ -357,6 +359,12 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--zenoh-config", metavar="FILE",
                    help="a zenoh JSON5 config file (TLS certificates, access control) under the coordinator's and "
                         "every child's own flags; passed on to each child")
+    scouting = s.add_mutually_exclusive_group()
+    scouting.add_argument("--no-multicast-scouting", dest="multicast_scouting", action="store_false",
+                          help="no UDP multicast discovery, for this process and every child (default)")
+    scouting.add_argument("--multicast-scouting", dest="multicast_scouting", action="store_true",
+                          help="UDP multicast discovery for this process and every child (LAN deployments)")
+    s.set_defaults(multicast_scouting=False)
     s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
     s.add_argument("--no-ghost", action="store_true",
                    help="do not draw the reference run of the same scenario as a faint ghost")

@@ -346,3 +346,13 @@ def test_a_child_that_failed_fails_the_run_but_a_robot_that_died_does_not():
     assert failed_children(codes, lost_agents={1, 2}) == {"agent-2": 1, "agent-3": -15, "agents-4-5": -9}
     assert failed_children(codes, lost_agents=set()) == {"agent-1": -9, "agent-2": 1, "agent-3": -15,
                                                         "agents-4-5": -9}
+
+
+def test_swarm_run_takes_zenohs_usual_flags_and_hands_scouting_to_every_child():
+    from coordinator.cli import _build_parser
+
+    args = _build_parser().parse_args(["run", "-l", "tcp/127.0.0.1:7447", "-e", "tcp/10.0.0.2:7447", "-e",
+                                       "tcp/10.0.0.3:7447", "--multicast-scouting", "--zenoh-config", "z.json5"])
+    assert (args.listen, args.connect, args.multicast_scouting, args.zenoh_config) == (
+        "tcp/127.0.0.1:7447", ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"], True, "z.json5")
+    assert _build_parser().parse_args(["run"]).multicast_scouting is False  # off unless asked for
