@@ -291,15 +291,27 @@ def _cmd_router(args: argparse.Namespace) -> int:
     from swarm.transport import ZenohOptions, open_session
 
     opts = ZenohOptions.from_cli_args(args)
-    opts = ZenohOptions(mode="router", connect=opts.connect, listen=opts.listen or ["tcp/0.0.0.0:7447"],
+    listen = list(opts.listen)
+    if not listen:
+        # no -l: the config file's listen endpoints (a tls/ router), else zenoh's router port on every interface
+        listen = [] if opts.config_file and _file_listens(opts.config_file) else ["tcp/0.0.0.0:7447"]
+    opts = ZenohOptions(mode="router", connect=opts.connect, listen=listen,
                         multicast_scouting=opts.multicast_scouting, config_file=opts.config_file)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     with open_session(opts):
-        print(f"swarm router: listening on {', '.join(opts.listen)}", flush=True)
+        where = ", ".join(listen) if listen else f"the endpoints of {opts.config_file}"
+        print(f"swarm router: listening on {where}", flush=True)
         done.wait()
     return 0
+
+
+def _file_listens(path: str) -> bool:
+    import zenoh
+
+    endpoints = zenoh.Config.from_file(path).get_json("listen/endpoints")
+    return endpoints != zenoh.Config().get_json("listen/endpoints")  # zenoh's own default: the file set none
 
 
 DEFAULT_SCENARIO = "se2-steering-switch"

@@ -88,9 +88,6 @@ def test_every_documented_swarm_command_is_valid(where, argv):
         ns = parser.parse_args(argv)
     except SystemExit:
         pytest.fail(f"not a valid swarm command: {where}")
-    if ns.command == "router" and ns.zenoh_config:
-        # the router listens on its -l (default tcp/0.0.0.0:7447), never on the file's listen
-        assert ns.zenoh_listen, f"{where}: `swarm router --zenoh-config` without -l listens on plain tcp/"
     if ns.command in ("world", "agent") and ns.zenoh_connect:
         # -m goes on top of a config file's mode and defaults to peer: a documented command says which it means
         assert {"-m", "--mode"} & set(argv), f"{where}: say -m client (or peer): the default, peer, is implicit"

@@ -385,3 +385,23 @@ def test_wait_alive_times_out_and_wait_seen_is_sticky(pair: tuple[zenoh.Session,
         watcher.wait_seen([f"{prefix}/blip"], timeout=0.1)
         with pytest.raises(TimeoutError):
             watcher.wait_alive([f"{prefix}/blip"], timeout=0.1)
+
+
+def test_swarm_router_listens_where_its_config_file_says(tmp_path: Path) -> None:
+    # a tls/-only router is configured by its file: a default tcp listener on top of it would not even start
+    ep = free_tcp_endpoint()
+    conf = tmp_path / "router.json5"
+    conf.write_text(json.dumps({"mode": "router", "listen": {"endpoints": [ep]},
+                                "scouting": {"multicast": {"enabled": False}}}))
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "router", "--zenoh-config", str(conf)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=root)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("swarm router: listening on the endpoints of"), line + proc.stderr.read()
+        # a client fails at once when nothing listens there: opening is the check
+        with open_session(ZenohOptions(mode="client", connect=[ep])) as client:
+            assert str(client.zid())
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=20) == 0, proc.stderr.read()
