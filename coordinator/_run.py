@@ -244,11 +244,12 @@ class _Collector:
             xi = self._xi[self.latest_tick][keep][None].copy()
         G = self.sc.lie_group()
         target = self.node.law.target
+        L = self.sc.convergence.length_scale_m  # the norm the verdict judges by (swarm/_report.py error_series)
         if target == "RIC":
-            return "E_RIC", float(e_ric(G, xi)[0])
-        e = float(e_lic(G, g, xi)[0])
+            return "E_RIC", float(e_ric(G, xi, length_scale_m=L)[0])
+        e = float(e_lic(G, g, xi, length_scale_m=L)[0])
         if target == "TC":
-            e = max(e, float(e_ric(G, xi)[0]))
+            e = max(e, float(e_ric(G, xi, length_scale_m=L)[0]))
         return f"E_{target}", e
 
     def trajectory(self) -> Trajectory:
@@ -278,12 +279,15 @@ class _Collector:
 
 
 class _Status:
-    """A progress bar and a live status line on a terminal; a line every few seconds otherwise."""
+    """A progress bar and a live status line on a terminal; a line every few seconds otherwise, and the last
+    one at the end (a run shorter than that would otherwise leave no status line in a log at all)."""
 
     def __init__(self, *, enabled: bool) -> None:
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
         self.last = 0.0
+        self.text = ""  # the newest status line
+        self.printed = ""  # the newest one a non-terminal was given
 
     def echo(self, text: str) -> None:
         if self.tty:
@@ -293,24 +297,38 @@ class _Status:
     def update(self, text: str, *, force: bool = False) -> None:
         if not self.enabled:
             return
+        self.text = text
         now = time.monotonic()
         if self.tty:
             if force or now - self.last > 0.1:
                 sys.stderr.write("\r\033[K" + text)
                 sys.stderr.flush()
                 self.last = now
-        elif force or now - self.last > 5.0:
+        elif text and (force or now - self.last > 5.0):  # "" clears a terminal's line: nothing to log
             print(text, file=sys.stderr, flush=True)
-            self.last = now
+            self.last, self.printed = now, text
 
     def finish(self) -> None:
-        if self.enabled and self.tty:
+        if not self.enabled:
+            return
+        if self.tty:
             sys.stderr.write("\n")
+        elif self.text and self.text != self.printed:
+            print(self.text, file=sys.stderr, flush=True)
 
 
 def _bar(done: int, total: int, width: int = 24) -> str:
     f = int(width * done / max(total, 1))
     return f"[{'#' * f}{'.' * (width - f)}] {100 * done / max(total, 1):5.1f}%"
+
+
+def _status_line(sc: Scenario, collector: _Collector, node: Node, rate_per_s: float) -> str:
+    done = collector.n_ticks
+    err = collector.current_error()
+    err_text = f"{err[0]} {err[1]:.2e}" if err else ""
+    alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
+    return (f"{_bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
+            f"{rate_per_s:7.0f} msg/s  {err_text}")
 
 
 def _percentiles(samples: list[float]) -> dict:
@@ -513,13 +531,11 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
                 if now - last_trim > 10.0:
                     trim_heap()
                     last_trim = now
-            done = collector.n_ticks
-            err = collector.current_error()
-            err_text = f"{err[0]} {err[1]:.2e}" if err else ""
-            alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
-            status.update(f"{_bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
-                          f"{rate:7.0f} msg/s  {err_text}")
+            status.update(_status_line(sc, collector, node, rate))
             collector.done.wait(0.1)
+        # the end (100 % when it completed), at the run's mean rate: a run shorter than a rate window has no other
+        mean_rate = collector.n_messages / max(time.monotonic() - collector.t0, 1e-9)
+        status.update(_status_line(sc, collector, node, mean_rate), force=True)
         status.finish()
     except KeyboardInterrupt:
         failure = "interrupted"

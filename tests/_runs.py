@@ -43,10 +43,16 @@ def write(sc: Scenario, tmp_path: Path, name: str = "scenario.toml") -> Path:
     return path
 
 
-def run(sc: Scenario, tmp_path: Path, *args: str, timeout: float = 180.0) -> tuple[subprocess.CompletedProcess, Path]:
+def run(sc: Scenario, tmp_path: Path, *args: str, timeout: float = 180.0,
+        default_out: bool = False) -> tuple[subprocess.CompletedProcess, Path]:
+    """`swarm run` into tmp_path/run; default_out: without --out, from tmp_path, into the directory the run chose
+    (its last line says which: `... wrote runs/<run-id>`)."""
     out = tmp_path / "run"
-    proc = subprocess.run(swarm_cmd("run", str(write(sc, tmp_path)), "--out", str(out), *args),
-                          capture_output=True, text=True, timeout=timeout, env=env(tmp_path), cwd=ROOT)
+    where = [] if default_out else ["--out", str(out)]
+    proc = subprocess.run(swarm_cmd("run", str(write(sc, tmp_path)), *where, *args), capture_output=True, text=True,
+                          timeout=timeout, env=env(tmp_path), cwd=tmp_path if default_out else ROOT)
+    if default_out:
+        out = tmp_path / proc.stdout.rstrip().rsplit(" wrote ", 1)[-1]
     return proc, out
 
 

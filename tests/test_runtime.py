@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -274,14 +275,62 @@ def test_sigterm_stops_everything_cleanly(tmp_path):
     assert R.processes_of("term-test") == []
 
 
+# what `swarm run` shows on its status line: [bar] NN.N% t=  T.TTs  agents k/N  R msg/s  E_xx e.ee±xx
+STATUS = re.compile(r"\[[#.]{24}\]\s+(?P<pct>\d+\.\d)% t=\s*(?P<t>\d+\.\d\d)s  agents (?P<alive>\d+)/(?P<n>\d+)"
+                    r"\s+(?P<rate>\d+) msg/s  (?P<metric>E_\w+) (?P<err>\S+)")
+
+
+def assert_status_shows_the_run(frames: list[re.Match], sc, tr, summary) -> None:
+    """Each status line: progress and t agree, and the error is the verdict's own metric (same norm, same
+    target) at a tick near the t it shows."""
+    from swarm.report import error_series
+
+    assert frames
+    series = error_series(sc, tr)[summary["convergence"]["target"]]
+    for f in frames:
+        t, pct = float(f["t"]), float(f["pct"])
+        assert abs(t - pct / 100 * sc.duration_s) <= 0.001 * sc.duration_s + 0.01, f[0]
+        assert f["metric"] == summary["convergence"]["target"] and int(f["n"]) == sc.n_agents, f[0]
+        near = series[np.abs(tr.t - t) <= 0.5]
+        assert np.isclose(near, float(f["err"]), rtol=6e-3).any(), (f[0], near.min(), near.max())
+
+
 def test_clean_completion_leaves_no_process_behind(tmp_path):
+    """Without --out or --run-id: runs/<run-id>/ under the working directory holds the whole run, the status
+    line's last word is the finished run, the latency percentiles are real and every link is accounted for."""
+    import msgspec
+
     sc = R.scenario("lic-se2-ring", n_agents=4, duration_s=0.5, seed=SEED)
-    proc, out = R.run(sc, tmp_path, "--run-id", "clean-test")
+    # not the default norm: the status line must use the verdict's length scale
+    sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, length_scale_m=2.0))
+    proc, out = R.run(sc, tmp_path, default_out=True)
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
-    _, summary = R.load(out)
+    run_id = out.name
+    assert out.parent == tmp_path / "runs" and re.fullmatch(rf"{sc.name}-\d{{8}}-\d{{6}}-[0-9a-f]{{4}}", run_id), out
+    assert {"trajectory.npz", "summary.json", "recording.rrd", "logs"} <= {p.name for p in out.iterdir()}
+    tr, summary = R.load(out)
+    assert summary["run_id"] == run_id and summary["ticks"] == sc.n_steps
     assert set(summary["exit_codes"].values()) == {0}
-    assert R.processes_of("clean-test") == []
+    assert R.processes_of(run_id) == []
     assert (out / "logs" / "world.log").exists() and (out / "logs" / "agent-3.log").exists()
+    # not a terminal: the status line is logged every few seconds, and once at the end — here, the only time
+    frames = [m for m in map(STATUS.search, proc.stderr.splitlines()) if m]
+    assert len(frames) == 1, proc.stderr
+    end = frames[0]
+    assert end["pct"] == "100.0" and end["alive"] == "4" and int(end["rate"]) > 0, end[0]
+    assert_status_shows_the_run(frames, sc, tr, summary)
+    # every in-edge of the ring, lockstep on loopback: each state sent arrived, none dropped
+    ring = {(j, k) for k in range(4) for j in ((k - 1) % 4, (k + 1) % 4)}
+    links = summary["links"]
+    assert {(lk["src"], lk["dst"]) for lk in links} == ring, links
+    for lk in links:
+        assert lk["sent"] == lk["received"] >= sc.n_steps and lk["dropped_zenoh"] == lk["dropped_channel"] == 0, lk
+    lat = summary["latency_ms"]
+    print(f"state latency agent→agent: {lat}")
+    values = [lat[q] for q in ("p50", "p90", "p99", "max")]
+    assert np.isfinite(values).all() and 0 < lat["p50"] <= lat["p90"] <= lat["p99"] <= lat["max"], lat
+    assert lat["max"] <= 1e3 * summary["wall_s"], lat  # a state cannot take longer to arrive than the run lasted
+    assert 0 < lat["n"] <= sum(lk["received"] for lk in links), lat
 
 
 def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
