@@ -8,6 +8,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -256,28 +257,9 @@ def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path
     assert R.processes_of("kill-test") == []
 
 
-def test_sigterm_stops_everything_cleanly(tmp_path):
-    sc = R.scenario("se2-steering-switch", n_agents=4, duration_s=30.0, seed=SEED)
-    proc, out = _spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "term-test")
-    lines = _Lines(proc)
-    try:
-        lines.wait_for("coordinator: start", timeout=60)
-        children = [pid for pid in R.processes_of("term-test") if pid != proc.pid]
-        assert len(children) == 5  # the world and four agents
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=30) == 130, lines.text()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    _, summary = R.load(out)
-    assert summary["failure"] == "interrupted"
-    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
-    assert R.processes_of("term-test") == []
-
-
 # what `swarm run` shows on its status line: [bar] NN.N% t=  T.TTs  agents k/N  R msg/s  E_xx e.ee±xx
 STATUS = re.compile(r"\[[#.]{24}\]\s+(?P<pct>\d+\.\d)% t=\s*(?P<t>\d+\.\d\d)s  agents (?P<alive>\d+)/(?P<n>\d+)"
-                    r"\s+(?P<rate>\d+) msg/s  (?P<metric>E_\w+) (?P<err>\S+)")
+                    r"\s+(?P<rate>\d+) msg/s  (?P<metric>E_[A-Za-z]+) (?P<err>\d\.\d\de[-+]\d+)")
 
 
 def assert_status_shows_the_run(frames: list[re.Match], sc, tr, summary) -> None:
@@ -293,6 +275,149 @@ def assert_status_shows_the_run(frames: list[re.Match], sc, tr, summary) -> None
         assert f["metric"] == summary["convergence"]["target"] and int(f["n"]) == sc.n_agents, f[0]
         near = series[np.abs(tr.t - t) <= 0.5]
         assert np.isclose(near, float(f["err"]), rtol=6e-3).any(), (f[0], near.min(), near.max())
+
+
+class _Tty:
+    """`swarm run` with a pseudo-terminal as its controlling terminal, as at a user's shell: its live status line
+    is drawn for a terminal, and ^C typed into it is the terminal's SIGINT to its foreground process group (the
+    coordinator alone: the children run in sessions of their own)."""
+
+    # the child becomes a session leader (start_new_session), takes the terminal on its stdin as its controlling
+    # one, and only then is the coordinator
+    _TAKE_TTY = ("import fcntl, os, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
+                 "os.execv(sys.argv[1], sys.argv[1:])")
+
+    def __init__(self, cmd: list[str], **popen):
+        master, slave = os.openpty()
+        self.proc = subprocess.Popen([sys.executable, "-c", self._TAKE_TTY, *cmd], stdin=slave, stdout=slave,
+                                     stderr=slave, start_new_session=True, **popen)
+        os.close(slave)
+        self.master, self.raw = master, ""
+        self.cond = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        while True:
+            try:
+                chunk = os.read(self.master, 65536)
+            except OSError:  # EIO: every process holding the terminal has exited
+                chunk = b""
+            if not chunk:
+                os.close(self.master)
+                return
+            with self.cond:
+                self.raw += chunk.decode(errors="replace")
+                self.cond.notify_all()
+
+    def wait_for(self, pattern: str, *, timeout: float, after: int = 0) -> re.Match:
+        """The first match of the regex in the output from character `after` on, waiting for it to appear."""
+        rx = re.compile(pattern)
+        with self.cond:
+            ok = self.cond.wait_for(lambda: rx.search(self.raw, after), timeout=timeout)
+            assert ok, f"no {pattern!r} within {timeout} s:\n{self.text()}"
+            return rx.search(self.raw, after)
+
+    def ctrl_c(self):
+        os.write(self.master, b"\x03")
+
+    def text(self) -> str:
+        return self.raw.replace("\r\x1b[K", "\n").replace("\r\n", "\n")
+
+
+def _send_outside_c(endpoint: str, out, sc, *, agent: int, times: int) -> str:
+    """A command from a participant holding the run secret: finite, for a tick still to come and with a sequence
+    number above the agent's own, so that only the world's check of the actuation set C keeps it from the pose —
+    and it is outside C. Returns the key it went on, once the world has run on for a second after it."""
+    import json
+
+    from swarm.transport import LivelinessWatcher, ZenohOptions, declare_publisher, open_session
+    from swarm.wire import SCHEMA_VERSION, Channel, Cmd, Keys
+
+    act = sc.build_law().actuation
+    xi = next(act.a + e for e in np.eye(len(act.a)) if act.residual(act.a + e) > 0.5)
+    last = sc.n_steps - 1
+    keys = Keys(json.loads((out / "run.json").read_text())["run_id"])
+    key = keys.cmd(agent)
+    secret = bytes.fromhex(json.loads((out / "run.json").read_text())["secret"])
+    payload = Channel(Cmd, secret=secret).encode(Cmd(v=SCHEMA_VERSION, agent=agent, tick=last, seq=last,
+                                                     xi=tuple(xi.tolist()), used=()), key=key)
+    heard, more = [0], threading.Condition()
+
+    def on_tick(_sample):
+        with more:
+            heard[0] += 1
+            more.notify_all()
+
+    with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
+        sub = s.declare_subscriber(keys.world_tick, on_tick)
+        with LivelinessWatcher(s, keys.alive_all()) as watcher:
+            watcher.wait_alive([keys.alive("world")], timeout=20)  # its subscribers are declared: it hears us
+        pub = declare_publisher(s, key, congestion="block")
+        for _ in range(times):
+            pub.put(payload)
+        with more:
+            n0 = heard[0]
+            assert more.wait_for(lambda: heard[0] >= n0 + round(1.0 / sc.dt_s), timeout=30), "the world stopped"
+        pub.undeclare()
+        sub.undeclare()
+    print(f"sent {times} signed commands ξ = {xi.tolist()} (residual from C {act.residual(xi):.2f}) on {key}")
+    return key
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "ctrl-c"])
+def test_sigterm_or_ctrl_c_stops_everything_cleanly(how, tmp_path):
+    """`swarm run` at a terminal, stopped by SIGTERM or by ^C typed into that terminal: exit 130, every child
+    exits 0, no process is left. Meanwhile the live status line shows the run, and a signed, finite command
+    outside the under-actuated steering agents' set C is rejected, counted under its own reason, never applied."""
+    import msgspec
+
+    from sim_world._dynamics import integrate
+    from swarm.transport import free_tcp_endpoint
+
+    sc = R.scenario("se2-steering-switch", n_agents=4, duration_s=30.0, seed=SEED)
+    sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, length_scale_m=2.0))
+    endpoint, out = free_tcp_endpoint(), tmp_path / "run"
+    tty = _Tty(R.swarm_cmd("run", str(R.write(sc, tmp_path)), "--out", str(out), "--clock", "realtime",
+                           "--run-id", "term-test", "--listen", endpoint, "--no-ghost"),
+               env=R.env(tmp_path), cwd=R.ROOT)
+    proc = tty.proc
+    try:
+        started = tty.wait_for("coordinator: start", timeout=60).end()
+        children = [pid for pid in R.processes_of("term-test") if pid != proc.pid]
+        assert len(children) == 5  # the world and four agents
+        key = _send_outside_c(endpoint, out, sc, agent=1, times=20)
+        tty.wait_for(r"t=\s*[1-9]\d*\.\d\ds  agents 4/4 ", timeout=30, after=started)  # a second or more in
+        if how == "ctrl-c":
+            tty.ctrl_c()
+        else:
+            proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130, tty.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    tr, summary = R.load(out)
+    assert summary["failure"] == "interrupted"
+    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
+    assert R.processes_of("term-test") == []
+    # the terminal's status line: redrawn in place, progress only forward, the whole swarm alive
+    frames = list(STATUS.finditer(tty.raw, started))
+    print(f"{len(frames)} status frames, the last: {frames[-1][0]!r}")
+    assert len(frames) >= 5 and "\r\x1b[K" + frames[-1][0] in tty.raw
+    pct = [float(f["pct"]) for f in frames]
+    assert pct == sorted(pct) and float(frames[-1]["t"]) <= len(tr.t) * sc.dt_s + 1e-9
+    assert all(f["alive"] == "4" for f in frames), [f[0] for f in frames if f["alive"] != "4"]
+    # the coordinator hears the world's tick and four states per step; a loaded host may lag, not invent
+    expected = (sc.n_agents + 1) / sc.dt_s
+    rate = np.median([int(f["rate"]) for f in frames if float(f["t"]) >= 1.0])
+    assert 0.25 * expected <= rate <= 1.5 * expected, (rate, expected)
+    assert_status_shows_the_run(frames, sc, tr, summary)
+    # the command outside C: rejected on its own count by the world, and no applied velocity ever left C
+    act = sc.build_law().actuation
+    world = summary["rejected"].get("world", {})
+    assert world.get(f"{key} [outside actuation set C]") == 20, world
+    assert act.residual(tr.xi).max() <= 1e-9
+    G, step = sc.lie_group(), np.flatnonzero(np.diff(np.rint(tr.t / sc.dt_s)) == 1)
+    np.testing.assert_allclose(integrate(G, tr.g[step], tr.xi[step], dt_s=sc.dt_s), tr.g[step + 1], atol=1e-9)
 
 
 def test_clean_completion_leaves_no_process_behind(tmp_path):
