@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -520,3 +521,46 @@ def test_a_child_that_failed_fails_the_run_but_a_robot_that_died_does_not():
     assert failed_children(codes, lost_agents={1, 2}) == {"agent-2": 1, "agent-3": -15, "agents-4-5": -9}
     assert failed_children(codes, lost_agents=set()) == {"agent-1": -9, "agent-2": 1, "agent-3": -15,
                                                         "agents-4-5": -9}
+
+
+def test_swarm_run_without_a_scenario_runs_the_default_one(monkeypatch):
+    """`swarm run` alone: the default scenario, with every other choice left to the run (its clock, runs/<run-id>/,
+    peer zenoh). The run itself is taken over here: the default takes most of a minute."""
+    from coordinator import _run, cli
+    from swarm.scenario import load_scenario
+
+    given = {}
+
+    def run_swarm(sc, **options):
+        given.update(options, scenario=sc)
+        return _run.RunResult("run-id", Path("runs/run-id"), 0, True)
+
+    monkeypatch.setattr(_run, "run_swarm", run_swarm)
+    assert cli.main(["run"]) == 0
+    assert given.pop("scenario") == load_scenario(cli.DEFAULT_SCENARIO)
+    assert given["clock"] is None and given["out_dir"] is None and given["run_id"] is None, given
+    assert given["topology"] == "peer" and not given["external"] and given["agents_per_process"] == 1, given
+
+
+def test_the_default_scenario_coordinates_within_its_duration_and_says_so(tmp_path, capsys):
+    """What `swarm run` with no argument ends with, from the in-process reference (a lockstep run equals it to
+    1e-9, test_lockstep_equals_reference): the verdict table, coordinated before the end, in under a minute of
+    sim time — the run a user sees first."""
+    import json
+
+    from coordinator import cli
+    from swarm.scenario import load_scenario
+
+    sc = load_scenario(cli.DEFAULT_SCENARIO)
+    assert sc.duration_s < 60.0
+    assert cli.main(["reference", cli.DEFAULT_SCENARIO, "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    print(text)
+    summary = json.loads((tmp_path / "summary.json").read_text())["convergence"]
+    assert summary["coordinated"] and summary["t_coordinated_s"] < sc.duration_s, summary
+    target, eps = summary["target"], summary["eps"]
+    verdict = re.search(rf"^COORDINATED: {target} < {eps:g} from t = ([\d.]+) s$", text, re.M)
+    assert verdict and float(verdict[1]) == pytest.approx(summary["t_coordinated_s"], abs=0.01), text
+    table = re.search(rf"^metric +E\(0\) +E\(end\) .*\n-[- ]+\n(?:.*\n)*?{target} +(\S+) +(\S+) ", text, re.M)
+    assert table and float(table[2]) < eps <= float(table[1]), text  # the table's row says the same
+    assert re.search(r"^delivered graph: uniformly connected", text, re.M), text
