@@ -1,0 +1,79 @@
+"""The key-expression layout of a run (swarm/_wire.py Keys, the one place keys are built), pinned against the
+README's key table; and the isolation it promises: the keys of two runs never meet."""
+
+from __future__ import annotations
+
+import itertools
+import re
+
+import pytest
+import zenoh
+
+from swarm.wire import Keys
+from tests import _runs as R
+
+RUN = "se2-steering-switch-20261213-160000-ab12"  # what make_run_id makes
+ROLES = ("world", "agent", "coordinator", "host", "world-ready", "agent-ready")
+
+# the README's key table, row by row: its template (agent k = 3, block LO-HI = 0-3) → how Keys builds it
+LAYOUT = {
+    "swarm/<run>/world/pose/<k>": lambda keys: keys.pose(3),
+    "swarm/<run>/agent/<k>/state": lambda keys: keys.state(3),
+    "swarm/<run>/agent/<k>/cmd": lambda keys: keys.cmd(3),
+    "swarm/<run>/world/poses/<LO-HI>": lambda keys: keys.poses("0-3"),
+    "swarm/<run>/hosted/<LO-HI>/state": lambda keys: keys.hosted_state("0-3"),
+    "swarm/<run>/hosted/<LO-HI>/cmd": lambda keys: keys.hosted_cmd("0-3"),
+    "swarm/<run>/world/tick": lambda keys: keys.world_tick,
+    "swarm/<run>/control/run": lambda keys: keys.control(),
+    "swarm/<run>/control/fault": lambda keys: keys.control("fault"),
+    "swarm/<run>/events": lambda keys: keys.events,
+    "swarm/<run>/alive/<role>/<k>": lambda keys: keys.alive("<role>", 3),
+}
+
+
+def _every_key(keys: Keys) -> list[str]:
+    """Every key a run puts, declares or subscribes to, the wildcard subscriptions included."""
+    concrete = [build(keys) for template, build in LAYOUT.items() if "<role>" not in template]
+    tokens = [keys.alive(role, 3) for role in ROLES] + [keys.alive("host", "0-3"), keys.alive("world")]
+    wild = [keys.pose("*"), keys.state("*"), keys.cmd("*"), keys.poses("*"), keys.hosted_state("*"),
+            keys.hosted_cmd("*"), keys.control("*"), keys.alive_all(), keys.alive_all("agent"), keys.all]
+    return concrete + tokens + wild
+
+
+def test_keys_build_every_key_of_the_readme_table():
+    readme = (R.ROOT / "README.md").read_text()
+    table = re.findall(r"^\| `(swarm/<run>/[^`]+)`", readme, re.M)
+    assert len(table) == len(set(table)) and set(table) == set(LAYOUT), set(table) ^ set(LAYOUT)
+    keys = Keys(RUN)
+    for template, build in LAYOUT.items():
+        assert build(keys) == template.replace("<run>", RUN).replace("<k>", "3").replace("<LO-HI>", "0-3"), template
+    alive_row = next(line for line in readme.splitlines() if line.startswith("| `swarm/<run>/alive/"))
+    for role in ROLES:
+        assert keys.alive(role, 3) == f"swarm/{RUN}/alive/{role}/3"
+        assert f"`{role}`" in alive_row or (role.endswith("-ready") and "`…-ready`" in alive_row), role
+    assert keys.alive("host", "0-3") == f"swarm/{RUN}/alive/host/0-3" and keys.alive("world") == \
+        f"swarm/{RUN}/alive/world/0"
+    assert (keys.root, keys.all, keys.alive_all()) == (f"swarm/{RUN}", f"swarm/{RUN}/**", f"swarm/{RUN}/alive/*/*")
+    assert Keys.last_segment_int(keys.state(3), from_end=2) == 3 and Keys.last_segment_int(keys.pose(3)) == 3
+    for key in _every_key(keys):
+        zenoh.KeyExpr(key)  # a valid zenoh key expression (raises otherwise)
+
+
+# prefixes of one another, names of the layout's own segments, case: none may reach into another run
+RUN_IDS = ["r", "r-1", "r1", "r-10", "R", "swarm", "world", "agent", "alive", "control", "run.2", "x_y", RUN]
+
+
+def test_the_keys_of_two_runs_never_meet():
+    for a, b in itertools.permutations(RUN_IDS, 2):
+        theirs = zenoh.KeyExpr(Keys(b).all)
+        for key in _every_key(Keys(a)):
+            assert not zenoh.KeyExpr(key).intersects(theirs), (a, b, key)
+    for run_id in RUN_IDS:  # and `all` is the whole of a run: every key of it lies under it
+        mine = zenoh.KeyExpr(Keys(run_id).all)
+        assert all(mine.includes(zenoh.KeyExpr(k)) for k in _every_key(Keys(run_id))), run_id
+
+
+@pytest.mark.parametrize("run_id", ["", "a/b", "*", "**", "a b", "$*", "a?b", "#x", "[x]", "r/**"])
+def test_a_run_id_that_could_reach_into_other_keys_is_refused(run_id):
+    with pytest.raises(ValueError, match="run id"):
+        Keys(run_id)
