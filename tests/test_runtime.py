@@ -507,7 +507,8 @@ def test_garbage_and_nan_on_every_key_crash_nothing_and_are_counted(tmp_path):
         assert who in rejected and sum(rejected[who].values()) > 0, (who, rejected)
         assert any("bad signature" in k for k in rejected[who]), rejected[who]
     assert any("non-finite" in k for k in rejected["agent/2"]), rejected["agent/2"]
-    assert any("outside" in k or "non-finite" in k for k in rejected["world"]), rejected["world"]
+    # fully actuated: C is all of the algebra (a command outside C: test_sigterm_or_ctrl_c_stops_everything_cleanly)
+    assert rejected["world"].get(f"{keys.cmd(1)} [xi non-finite]") == 5, rejected["world"]  # one per round
     tr, _ = R.load(out)
     assert np.isfinite(tr.g).all()
 
