@@ -439,10 +439,11 @@ def test_clean_completion_leaves_no_process_behind(tmp_path):
     assert set(summary["exit_codes"].values()) == {0}
     assert R.processes_of(run_id) == []
     assert (out / "logs" / "world.log").exists() and (out / "logs" / "agent-3.log").exists()
-    # not a terminal: the status line is logged every few seconds, and once at the end — here, the only time
+    # not a terminal: the status line is logged every 5 s (none in so short a run, unless a loaded host made
+    # the start-up slow) and once at the end
     frames = [m for m in map(STATUS.search, proc.stderr.splitlines()) if m]
-    assert len(frames) == 1, proc.stderr
-    end = frames[0]
+    assert frames and "\n\n" not in proc.stderr, proc.stderr  # and no blank line where the bar was cleared
+    end = frames[-1]
     assert end["pct"] == "100.0" and end["alive"] == "4" and int(end["rate"]) > 0, end[0]
     assert_status_shows_the_run(frames, sc, tr, summary)
     # every in-edge of the ring, lockstep on loopback: each state sent arrived, none dropped
