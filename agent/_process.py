@@ -22,7 +22,7 @@ from swarm.laws import Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.transport import SequenceTracker, ZenohOptions, declare_publisher
 from swarm.wire import SCHEMA_VERSION, Cmd, Pose, State, flat, format_block, parse_block
-from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, receive
+from topology import LinkFaults, apply_live_fault, build_in_links, build_schedule, is_fresh, receive
 
 __all__ = ["AgentProcess", "run_agent"]
 
@@ -143,7 +143,9 @@ class AgentProcess(Node):
             if self.clock == "lockstep":
                 self._states[msg.tick][j] = (msg, transit_ms)
             else:
-                # the channel model decides per sequence number; a delay holds the message back in wall time
+                # the channel model decides per sequence number (scripted `link` events by the send tick); a delay
+                # holds the message back in wall time
+                self.in_links[j].advance(msg.tick)
                 decision = self.in_links[j].model.decide(msg.seq, t_send_s=msg.t_s)
                 if not decision.delivered:
                     self.in_links[j].counts[f"dropped: {decision.reason}"] += 1
@@ -329,14 +331,11 @@ class AgentProcess(Node):
             self._publish_state(pose)
             now = wall_ns()
             up = self._up(pose.tick)
-            # Fresh: received recently AND recent in sim time. The second matters after a stall, when a
-            # neighbour's queued old states arrive all at once and look new by their receive time.
-            max_age_ticks = rt.neighbour_timeout_s / self.scenario.dt_s
             fresh, too_old = [], 0
             for j, (st, t_rx) in sorted(latest.items()):
                 if j not in up or j in self._dead:
                     continue
-                if (now - t_rx) / 1e9 <= rt.neighbour_timeout_s and pose.tick - st.tick <= max_age_ticks:
+                if is_fresh(now, t_rx, pose.tick, st.tick, timeout_s=rt.neighbour_timeout_s, dt_s=period):
                     fresh.append(st)
                 else:
                     too_old += 1

@@ -84,7 +84,7 @@ class _Collector:
         self.world_lost = threading.Event()
         self.failure = ""
         self.lost: set[int] = set()
-        self.ever_lost: set[int] = set()  # a crashed process that the run survived is not the run's failure
+        self.ever_lost: set[int] = set()  # agents whose token went mid-run (see failed_children)
         self.stale_ticks = max(1, math.ceil(sc.runtime.stale_after_s / sc.dt_s))
         self.n_messages = 0
         self.t0 = time.monotonic()
@@ -244,11 +244,12 @@ class _Collector:
             xi = self._xi[self.latest_tick][keep][None].copy()
         G = self.sc.lie_group()
         target = self.node.law.target
+        L = self.sc.convergence.length_scale_m  # the norm the verdict judges by (swarm/_report.py error_series)
         if target == "RIC":
-            return "E_RIC", float(e_ric(G, xi)[0])
-        e = float(e_lic(G, g, xi)[0])
+            return "E_RIC", float(e_ric(G, xi, length_scale_m=L)[0])
+        e = float(e_lic(G, g, xi, length_scale_m=L)[0])
         if target == "TC":
-            e = max(e, float(e_ric(G, xi)[0]))
+            e = max(e, float(e_ric(G, xi, length_scale_m=L)[0]))
         return f"E_{target}", e
 
     def trajectory(self) -> Trajectory:
@@ -278,12 +279,15 @@ class _Collector:
 
 
 class _Status:
-    """A progress bar and a live status line on a terminal; a line every few seconds otherwise."""
+    """A progress bar and a live status line on a terminal; a line every few seconds otherwise, and the last
+    one at the end (a run shorter than that would otherwise leave no status line in a log at all)."""
 
     def __init__(self, *, enabled: bool) -> None:
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
         self.last = 0.0
+        self.text = ""  # the newest status line
+        self.printed = ""  # the newest one a non-terminal was given
 
     def echo(self, text: str) -> None:
         if self.tty:
@@ -293,24 +297,38 @@ class _Status:
     def update(self, text: str, *, force: bool = False) -> None:
         if not self.enabled:
             return
+        self.text = text
         now = time.monotonic()
         if self.tty:
             if force or now - self.last > 0.1:
                 sys.stderr.write("\r\033[K" + text)
                 sys.stderr.flush()
                 self.last = now
-        elif force or now - self.last > 5.0:
+        elif text and (force or now - self.last > 5.0):  # "" clears a terminal's line: nothing to log
             print(text, file=sys.stderr, flush=True)
-            self.last = now
+            self.last, self.printed = now, text
 
     def finish(self) -> None:
-        if self.enabled and self.tty:
+        if not self.enabled:
+            return
+        if self.tty:
             sys.stderr.write("\n")
+        elif self.text and self.text != self.printed:
+            print(self.text, file=sys.stderr, flush=True)
 
 
 def _bar(done: int, total: int, width: int = 24) -> str:
     f = int(width * done / max(total, 1))
     return f"[{'#' * f}{'.' * (width - f)}] {100 * done / max(total, 1):5.1f}%"
+
+
+def _status_line(sc: Scenario, collector: _Collector, node: Node, rate_per_s: float) -> str:
+    done = collector.n_ticks
+    err = collector.current_error()
+    err_text = f"{err[0]} {err[1]:.2e}" if err else ""
+    alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
+    return (f"{_bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
+            f"{rate_per_s:7.0f} msg/s  {err_text}")
 
 
 def _percentiles(samples: list[float]) -> dict:
@@ -325,7 +343,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
               run_id: str | None = None, listen: str | None = None, connect: list[str] | None = None,
               external: bool = False, show_status: bool = True,
               extra_env: dict | None = None, view: bool = False, ghost: bool = True,
-              record: bool = True, agents_per_process: int = 1, view_url: str | None = None) -> RunResult:
+              record: bool = True, agents_per_process: int = 1, zenoh_config: str | Path | None = None,
+              multicast_scouting: bool = False, view_url: str | None = None) -> RunResult:
     clock = clock or sc.runtime.clock
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"--clock: lockstep or realtime, not {clock!r}")
@@ -335,6 +354,10 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         raise ValueError(f"--agents-per-process: at least 1, got {agents_per_process}")
     if view_url is not None:
         check_viewer_url(view_url)
+    if zenoh_config is not None:
+        zenoh_config = Path(zenoh_config).resolve()  # the children may not share this working directory's view
+        if not zenoh_config.is_file():
+            raise ValueError(f"--zenoh-config: no file {zenoh_config}")
     run_id = run_id or make_run_id(sc)
     out = Path(out_dir) if out_dir else Path("runs") / run_id
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -348,15 +371,23 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     if external and SECRET_ENV not in os.environ:
         raise ValueError(f"--external: set ${SECRET_ENV} to the secret the world and agents were given")
     seed_endpoint = listen or (join[0] if external else free_tcp_endpoint())
+    # a zenoh config file (TLS, access control) is every process's base: this one's and each child's
+    conf = str(zenoh_config) if zenoh_config is not None else None
+    child_conf = ["--zenoh-config", conf] if conf else []
+    # multicast scouting: off unless asked for, and then for every process of the run alike
+    child_conf += ["--multicast-scouting"] if multicast_scouting else []
+    z = {"config_file": conf, "multicast_scouting": multicast_scouting}
     if external and not listen:
-        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join)
+        own = ZenohOptions(mode="peer" if topology == "peer" else "client", connect=join, **z)
         child_z = []
     elif topology == "router":
-        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join)
-        child_z = ["-m", "client", "-e", seed_endpoint]
+        own = ZenohOptions(mode="router", listen=[seed_endpoint], connect=join, **z)
+        child_z = ["-m", "client", "-e", seed_endpoint, *child_conf]
     else:
-        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join)
-        child_z = ["-m", "peer", "-e", seed_endpoint, "-l", "tcp/127.0.0.1:0"]
+        own = ZenohOptions(mode="peer", listen=[seed_endpoint], connect=join, **z)
+        # the peers' own links speak the seed's protocol: a tls/ run must not mesh its children over plain tcp/
+        proto = seed_endpoint.split("/", 1)[0]
+        child_z = ["-m", "peer", "-e", seed_endpoint, "-l", f"{proto}/127.0.0.1:0", *child_conf]
     status = _Status(enabled=show_status)
     t_wall0 = time.monotonic()
     interrupted = threading.Event()
@@ -506,13 +537,11 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
                 if now - last_trim > 10.0:
                     trim_heap()
                     last_trim = now
-            done = collector.n_ticks
-            err = collector.current_error()
-            err_text = f"{err[0]} {err[1]:.2e}" if err else ""
-            alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
-            status.update(f"{_bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
-                          f"{rate:7.0f} msg/s  {err_text}")
+            status.update(_status_line(sc, collector, node, rate))
             collector.done.wait(0.1)
+        # the end (100 % when it completed), at the run's mean rate: a run shorter than a rate window has no other
+        mean_rate = collector.n_messages / max(time.monotonic() - collector.t0, 1e-9)
+        status.update(_status_line(sc, collector, node, mean_rate), force=True)
         status.finish()
     except KeyboardInterrupt:
         failure = "interrupted"
@@ -539,8 +568,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         for log in logs:
             log.close()
     wall_s = time.monotonic() - t_wall0
-    bad_children = {name: c for name, c in codes.items() if c != 0 and name.replace("agent-", "") not in
-                    {str(k) for k in collector.ever_lost}}
+    bad_children = failed_children(codes, lost_agents=collector.ever_lost)
     traj = collector.trajectory() if collector.n_ticks else None
     summary: dict = {"run_id": run_id, "scenario": sc.name, "clock": clock, "zenoh_topology": topology,
                      "n_agents": sc.n_agents, "ticks": collector.n_ticks, "n_steps": sc.n_steps,
@@ -635,6 +663,14 @@ def _link_table(sc: Scenario, col: _Collector) -> dict:
                      {f"agent/{k}" for k in col.lost})
     return {"links": links, "latency_ms": _percentiles(latency), "rejected": rejected, "counters": other,
             "counters_missing": missing}
+
+
+def failed_children(codes: dict[str, int], *, lost_agents: set[int]) -> dict[str, int]:
+    """The children that failed the run. An agent killed by a signal mid-run (SIGKILL: the robot died) whose loss the
+    swarm saw and survived is an event of the run, not its failure; any child that exited non-zero on its own (an
+    error, a stall), or that had to be signalled at the stop, is."""
+    lost = {f"agent-{k}" for k in lost_agents}
+    return {name: c for name, c in codes.items() if c != 0 and not (c < 0 and name in lost)}
 
 
 def _stop_children(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int]:

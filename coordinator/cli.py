@@ -86,7 +86,7 @@ def _cmd_topology_check(args: argparse.Namespace) -> int:
     import json
 
     from swarm.scenario import load_scenario
-    from topology._check import check_connectivity, format_check, schedule_adjacency
+    from topology._check import check_connectivity, format_check, pose_dependent_note, schedule_adjacency
 
     sc = load_scenario(args.scenario)
     if args.horizon is not None and round(args.horizon / sc.dt_s) < 1:
@@ -95,11 +95,19 @@ def _cmd_topology_check(args: argparse.Namespace) -> int:
         return 2
     adjacency = schedule_adjacency(sc, horizon_s=args.horizon)
     check = check_connectivity(adjacency, dt_s=sc.dt_s, deltas_s=args.delta, contiguous=args.contiguous)
+    note = pose_dependent_note(sc)
     if args.json:
-        print(json.dumps({"scenario": sc.name, "graph": sc.graph.kind, **check.to_dict()}, indent=2))
+        extra = {} if note is None else {"upper_bound_only": True, "note": note}
+        print(json.dumps({"scenario": sc.name, "graph": sc.graph.kind, **extra, **check.to_dict()}, indent=2))
     else:
         print(f"topology check: {sc.name} ({sc.graph.kind} graph)")
+        if note is not None:
+            print(f"note: {note}\n")
         print(format_check(check))
+        if note is not None:  # the last line is the verdict people read: it must not pass for the range graph's
+            print(f"upper bound only ({sc.graph.kind} graph): with every pair in range the schedule is "
+                  f"{'uniformly connected' if check.uniformly_connected else 'NOT uniformly connected'}; "
+                  "the range graph itself depends on the poses and is checked on the delivered graph after the run")
     return 0 if check.uniformly_connected else 1
 
 
@@ -190,7 +198,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_swarm(sc, clock=args.clock, out_dir=Path(args.out) if args.out else None,
                            topology=args.zenoh_topology, run_id=args.run_id, listen=args.listen, connect=args.connect,
                            view=args.view, ghost=not args.no_ghost, external=args.external,
-                           agents_per_process=args.agents_per_process, view_url=args.view_url)
+                           agents_per_process=args.agents_per_process, zenoh_config=args.zenoh_config,
+                           multicast_scouting=args.multicast_scouting, view_url=args.view_url)
     except ValueError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return 2
@@ -267,7 +276,10 @@ def _cmd_fault(args: argparse.Namespace) -> int:
         return 2
     fault = Fault(v=SCHEMA_VERSION, action=args.command, edge=edge, for_s=for_s, **kw)
     try:
-        ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run)
+        ack = send_fault(fault, run=args.run, endpoint=args.connect, run_id=args.run, zenoh_config=args.zenoh_config)
+    except ValueError as exc:  # bad input: like a bad edge above
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return 2
     except (LookupError, TimeoutError) as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 3
@@ -283,15 +295,27 @@ def _cmd_router(args: argparse.Namespace) -> int:
     from swarm.transport import ZenohOptions, open_session
 
     opts = ZenohOptions.from_cli_args(args)
-    opts = ZenohOptions(mode="router", connect=opts.connect, listen=opts.listen or ["tcp/0.0.0.0:7447"],
+    listen = list(opts.listen)
+    if not listen:
+        # no -l: the config file's listen endpoints (a tls/ router), else zenoh's router port on every interface
+        listen = [] if opts.config_file and _file_listens(opts.config_file) else ["tcp/0.0.0.0:7447"]
+    opts = ZenohOptions(mode="router", connect=opts.connect, listen=listen,
                         multicast_scouting=opts.multicast_scouting, config_file=opts.config_file)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     with open_session(opts):
-        print(f"swarm router: listening on {', '.join(opts.listen)}", flush=True)
+        where = ", ".join(listen) if listen else f"the endpoints of {opts.config_file}"
+        print(f"swarm router: listening on {where}", flush=True)
         done.wait()
     return 0
+
+
+def _file_listens(path: str) -> bool:
+    import zenoh
+
+    endpoints = zenoh.Config.from_file(path).get_json("listen/endpoints")
+    return endpoints != zenoh.Config().get_json("listen/endpoints")  # zenoh's own default: the file set none
 
 
 DEFAULT_SCENARIO = "se2-steering-switch"
@@ -315,7 +339,9 @@ def _build_parser() -> argparse.ArgumentParser:
     tsub = s.add_subparsers(dest="topology_command", required=True)
     t = tsub.add_parser("check", help="uniform connectivity of the schedule (SPEC C.9): tightest T for each δ",
                         description="Exit 0 if the schedule is uniformly connected over the horizon, 1 if not, "
-                                    "2 on a scenario error.")
+                                    "2 on a scenario error. A range graph depends on the poses of the run: only "
+                                    "its upper bound (every pair in range) is checked, and exit 0 certifies "
+                                    "nothing about it.")
     t.add_argument("scenario", help="a TOML file or a built-in scenario name")
     t.add_argument("--horizon", type=_positive_seconds, metavar="S",
                    help="seconds of schedule to check (default: the scenario's duration_s)")
@@ -335,9 +361,10 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--run-id", help="default: <scenario>-<date>-<time>-<random>")
     s.add_argument("--zenoh-topology", choices=["peer", "router"], default="peer",
                    help="peer: meshed peers (default); router: the coordinator hosts a router, children are clients")
-    s.add_argument("--listen", metavar="ENDPOINT",
+    s.add_argument("-l", "--listen", metavar="ENDPOINT",
                    help="the coordinator's zenoh endpoint that children (and remote agents) connect to "
-                        "(default: a free tcp port on 127.0.0.1)")
+                        "(default: a free tcp port on 127.0.0.1); the zenoh mode of each process follows "
+                        "--zenoh-topology")
     s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
                    help="join an existing zenoh network as well (another run, a site router); repeatable")
     s.add_argument("--external", action="store_true",
@@ -345,6 +372,15 @@ def _build_parser() -> argparse.ArgumentParser:
                         "they must share $LIESWARM_SECRET and the run id")
     s.add_argument("--agents-per-process", type=int, default=1, metavar="M",
                    help="host M agents in each agent process (`swarm agent --ids`; default 1: one process each)")
+    s.add_argument("--zenoh-config", metavar="FILE",
+                   help="a zenoh JSON5 config file (TLS certificates, access control) under the coordinator's and "
+                        "every child's own flags; passed on to each child")
+    scouting = s.add_mutually_exclusive_group()
+    scouting.add_argument("--no-multicast-scouting", dest="multicast_scouting", action="store_false",
+                          help="no UDP multicast discovery, for this process and every child (default)")
+    scouting.add_argument("--multicast-scouting", dest="multicast_scouting", action="store_true",
+                          help="UDP multicast discovery for this process and every child (LAN deployments)")
+    s.set_defaults(multicast_scouting=False)
     s.add_argument("--view", action="store_true", help="open the Rerun viewer on the live run (it is recorded anyway)")
     s.add_argument("--view-url", metavar="URL",
                    help="stream the live run to a Rerun viewer or gRPC server already listening there instead, e.g. "
@@ -392,6 +428,8 @@ def _build_parser() -> argparse.ArgumentParser:
             s.add_argument("--jitter", metavar="DURATION")
         s.add_argument("--run", help="run id (default: the most recent running swarm under runs/)")
         s.add_argument("-e", "--connect", metavar="ENDPOINT", help="the run's zenoh endpoint (with --run)")
+        s.add_argument("--zenoh-config", metavar="FILE",
+                       help="a zenoh JSON5 config file to join the run with (e.g. the CA of a tls/ run)")
         s.set_defaults(func=_cmd_fault)
 
     s = sub.add_parser("router", help="a zenoh router for multi-host runs (default listen tcp/0.0.0.0:7447)")

@@ -10,7 +10,7 @@ from sim_world import run_reference
 from swarm import metrics as M
 from swarm.lie import SO3
 from swarm.report import convergence_report
-from swarm.scenario import GraphSpec, InitSpec, Scenario, load_scenario
+from swarm.scenario import ActuationSpec, GainsSpec, GraphSpec, InitSpec, Scenario, load_scenario
 from topology import base_edges, symmetrise, to_adjacency
 
 SEED = 20261213
@@ -83,15 +83,61 @@ def test_proposition4_tc_from_random_starts(graph, seed):
     assert e[-1] < 1e-4
 
 
-@pytest.mark.parametrize("name", ["so3-underactuated-a-ring", "so3-underactuated-b-ring"])
-def test_so3_underactuated_variants_converge(name):
-    sc = load_scenario(name)
+# Run lengths: the built-in 120 s on the ring; elsewhere ~1.2–1.4× the t_ε measured with these seeds (a: complete
+# 36.8 s, tree 84.0 s; b: complete 38.4 s, tree 50.8 s); the four runs add ~7 s of test on a loaded 2-core host.
+_SO3_UNDERACTUATED_RUN_S = {("a", "complete"): 50.0, ("a", "tree"): 100.0, ("b", "complete"): 50.0,
+                            ("b", "tree"): 70.0}
+
+
+@pytest.mark.parametrize("graph", ["ring", "complete", "tree"])
+@pytest.mark.parametrize("variant", ["a", "b"])
+def test_so3_underactuated_variants_converge(variant, graph):
+    """(5a) ω = u1e1 + u2e2 and (5b) ω = e1 + u2e2 reach TC on every fixed undirected graph of the claims."""
+    sc = load_scenario(f"so3-underactuated-{variant}-ring")
+    if graph != "ring":
+        sc = msgspec.structs.replace(sc, graph=GraphSpec(kind=graph),
+                                     duration_s=_SO3_UNDERACTUATED_RUN_S[variant, graph])
     tr = run_reference(sc)
     law = sc.build_law()
     assert np.max(law.actuation.residual(tr.xi)) < 1e-12  # every applied ω was admissible
     rep = convergence_report(sc, tr)
     print(rep.text)
     assert rep.coordinated
+
+
+# §5 for an (a, B) that is not steering: SO(3) turning about any axis of a tilted body plane, never about its
+# normal n = (1, −1, 0)/√2. a = 0, B orthonormal; (η − Π_C η)·[η, Π_C η] = (η − Π_C η)·(η × Π_C η) = 0 (Theorem 3's
+# assumption, with equality) and O_C = {Q ξ : ξ ∈ C} = R³ is convex, so η_k(0) ∈ C suffices (SPEC.md A.2 (6)).
+_TILTED_PLANE = ActuationSpec(a=[0.0, 0.0, 0.0], B=[[0.5 ** 0.5, 0.0], [0.5 ** 0.5, 0.0], [0.0, 1.0]])
+
+
+@pytest.mark.parametrize("graph", ["ring", "complete"])
+def test_section5_underactuated_lic_for_a_tilted_plane_on_so3(graph):
+    rng = np.random.default_rng(SEED)
+    poses = SO3.exp(0.8 * rng.standard_normal((6, 3)))  # attitudes spread about one, so η^r does not average out
+    init = InitSpec(poses=poses.tolist(), aux_mean=[0.8, 0.8, 0.6], aux_spread=0.3)
+
+    def run(k_p):
+        sc = make("SO3", "lic_underactuated", graph=graph, duration_s=16.0, seed=5, actuation=_TILTED_PLANE,
+                  gains=GainsSpec(k_p=k_p), init=init)
+        return sc, run_reference(sc)
+
+    sc, tr = run(2.0)
+    law = sc.build_law()
+    act = law.actuation
+    eta = rng.standard_normal((200, 3))
+    assert np.max(np.abs(np.einsum("ni,ni->n", eta - act.project(eta), SO3.bracket(eta, act.project(eta))))) < 1e-12
+    assert np.max(act.residual(tr.xi)) < 1e-12  # every commanded ω lies in a + span(B)
+    assert np.max(np.abs(tr.xi @ np.array([0.5 ** 0.5, -(0.5 ** 0.5), 0.0]))) < 1e-12  # never about the normal
+    rep = convergence_report(sc, tr)
+    print(rep.text)
+    assert rep.coordinated and rep.target == "E_LIC"
+    assert M.lyapunov_vk(tr.aux[-1], act.a, act.B).max() < 1e-6  # each η_k ends in C: it can fly the common η^r
+    # the alignment is the law's position term: without it (k_p = 0) η^r still agree but ξ^r do not
+    sc0, tr0 = run(0.0)
+    rep0 = convergence_report(sc0, tr0)
+    assert M.eta_disagreement_right(SO3, tr0.g[-1:], tr0.aux[-1:])[0] < 1e-4
+    assert not rep0.coordinated and M.e_lic(SO3, tr0.g[-1:], tr0.xi[-1:])[0] > 0.1
 
 
 def test_se3_helical_reaches_lic_on_the_predicted_helix():
@@ -173,11 +219,13 @@ def test_global_left_translation_leaves_relative_trajectories_unchanged(name):
 
 
 @pytest.mark.parametrize("name", ["lic-so3-switch", "se2-steering-switch", "se3-steering-linear-switch",
-                                  "lic-underactuated-se2-switch"])
+                                  "lic-underactuated-se2-switch", "ric-se3-ring"])
 def test_uniformly_connected_switching_digraph_coordinates(name):
     """No snapshot has a rooted spanning tree, the schedule is uniformly connected (T = 3, δ = 1): the
-    consensus-based laws still coordinate, and the η^r obey Moreau's monotone certificate."""
+    consensus-based laws still coordinate, and the η^r (RIC: the ξ^l) obey Moreau's monotone certificate."""
     sc = load_scenario(name)
+    if sc.graph.kind != "switch":  # the RIC built-in runs on a ring: the same law on the SPEC A.5 schedule
+        sc = msgspec.structs.replace(sc, graph=GraphSpec(kind="switch"), duration_s=30.0)
     tr = run_reference(sc)
     snapshots = M.uniform_connectivity(tr.adjacency, dt_s=sc.dt_s, window_s=sc.dt_s, delta_s=sc.dt_s)
     assert not snapshots.weak_ok
@@ -187,9 +235,17 @@ def test_uniformly_connected_switching_digraph_coordinates(name):
     print(rep.text)
     assert rep.coordinated
     law = sc.build_law()
+    G = sc.lie_group()
     if law.aux_kind == "eta_r":
-        G = sc.lie_group()
         assert M.monotone_certificate(G.Ad_apply(tr.g, law.eta_left(tr.aux))) < 1e-12
+    if law.target == "RIC":
+        # coordinated in its own sense: the ξ^l agree (plain consensus, certificate on the body velocities),
+        # ρ_jk = g_j g_k⁻¹ freezes, and the relative poses λ_jk keep drifting
+        assert rep.target == "E_RIC" and law.aux_kind == "eta_l"
+        assert M.monotone_certificate(tr.xi) < 1e-12
+        window = 500
+        assert M.d_ric(G, tr.g[-window - 1 :], window_steps=window)[0] < 1e-3
+        assert M.d_lic(G, tr.g[-window - 1 :], window_steps=window)[0] > 1.0
 
 
 def test_permanent_partition_coordinates_two_clusters_separately():

@@ -42,9 +42,11 @@ def _swarm(tmp_path: Path, *args: str, timeout: float = 120.0) -> subprocess.Com
 
 @pytest.fixture(scope="module")
 def faulted(tmp_path_factory):
-    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s, and link 2 ⇝ 3 delayed."""
+    """A coordinated lockstep run with a scripted link failure 0 ⇝ 1 over [0.5, 0.8) s, link 2 ⇝ 3 delayed, and a
+    scripted `link` event that changes no decision (jitter 0 on 1 ⇝ 2, a link without delay)."""
     tmp = tmp_path_factory.mktemp("faulted")
-    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3)],
+    sc = _sc(events=[EventSpec(t_s=0.5, action="fail", edge=(0, 1), for_s=0.3),
+                     EventSpec(t_s=0.2, action="link", edge=(1, 2), jitter_ms=0.0)],
              channel=ChannelSpec(links=[LinkOverrideSpec(edge=(2, 3), delay_ms=DELAY_MS, delay_dist="constant")]))
     proc, out = R.run(sc, tmp)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -115,6 +117,7 @@ def test_scripted_fault_appears_at_its_time_and_in_the_link_states(faulted):
     events = {t[0]: int(k) for k, t in zip(ticks, texts, strict=True)}
     assert events["scripted fail 0→1 for 0.3 s"] == round(0.5 / sc.dt_s)
     assert events["scripted 0→1 healed after 0.3 s"] == round(0.8 / sc.dt_s)
+    assert events["scripted link 1→2: jitter_ms 0"] == round(0.2 / sc.dt_s)
     assert any(text.startswith("agent 0 joined") for text in events)
     # the delivered graph has 0 ⇝ 1 off exactly over the fault
     tr, _ = R.load(out)

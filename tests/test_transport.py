@@ -104,6 +104,19 @@ def test_to_config_defaults_extra_and_timestamping() -> None:
     assert _get(conf, "transport/link/tx/lease") == 3000
 
 
+def test_handshakes_wait_for_a_loaded_host_unless_a_config_file_chose_otherwise(tmp_path: Path) -> None:
+    # zenoh's 10 s handshake timeout left a 100-peer mesh incomplete for minutes on a loaded 2-core host
+    conf = to_config(ZenohOptions(connect=["tcp/127.0.0.1:7000"]))
+    assert _get(conf, "transport/unicast/open_timeout") == 60_000
+    assert _get(conf, "transport/unicast/accept_timeout") == 60_000
+    assert _get(conf, "transport/unicast/accept_pending") == 1024
+    site = tmp_path / "site.json5"
+    site.write_text('{mode: "peer", transport: {unicast: {open_timeout: 5000}}}')
+    conf = to_config(ZenohOptions(config_file=str(site)))
+    assert _get(conf, "transport/unicast/open_timeout") == 5000  # the site's choice stays
+    assert _get(conf, "transport/unicast/accept_timeout") == 60_000
+
+
 def test_to_config_rejects_bad_extra_keys() -> None:
     with pytest.raises(zenoh.ZError):
         to_config(ZenohOptions(extra={"scouting/gossipx": {}}))
@@ -372,3 +385,23 @@ def test_wait_alive_times_out_and_wait_seen_is_sticky(pair: tuple[zenoh.Session,
         watcher.wait_seen([f"{prefix}/blip"], timeout=0.1)
         with pytest.raises(TimeoutError):
             watcher.wait_alive([f"{prefix}/blip"], timeout=0.1)
+
+
+def test_swarm_router_listens_where_its_config_file_says(tmp_path: Path) -> None:
+    # a tls/-only router is configured by its file: a default tcp listener on top of it would not even start
+    ep = free_tcp_endpoint()
+    conf = tmp_path / "router.json5"
+    conf.write_text(json.dumps({"mode": "router", "listen": {"endpoints": [ep]},
+                                "scouting": {"multicast": {"enabled": False}}}))
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "router", "--zenoh-config", str(conf)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=root)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("swarm router: listening on the endpoints of"), line + proc.stderr.read()
+        # a client fails at once when nothing listens there: opening is the check
+        with open_session(ZenohOptions(mode="client", connect=[ep])) as client:
+            assert str(client.zid())
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=20) == 0, proc.stderr.read()
