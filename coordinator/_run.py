@@ -60,6 +60,7 @@ class _Collector:
         self.node, self.sc, self.echo = node, sc, echo
         G = sc.lie_group()
         self.d, self.n_alg, self.m = G.matrix_dim, G.dim, node.law.aux_dim
+        self._act = node.law.actuation  # a command the world refuses (outside C) delivered nothing either
         self.lock = threading.Lock()
         # Preallocated for the whole run: a long run's memory must not grow with Python objects per message. In
         # files under spill_dir (coordinator/_spill.py): rows the run has moved past leave resident memory.
@@ -161,9 +162,11 @@ class _Collector:
         with self.lock:
             if msg.tick >= self.sc.n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
                 return
-            for k, used in zip(msg.agents, msg.used, strict=True):
-                self._adj[msg.tick, k] = 0
-                self._adj[msg.tick, k, list(used)] = 1
+            admitted = self._act.admits(np.asarray(msg.xi).reshape(len(msg.agents), -1)).tolist()
+            for k, used, ok in zip(msg.agents, msg.used, admitted, strict=True):
+                if ok:
+                    self._adj[msg.tick, k] = 0
+                    self._adj[msg.tick, k, list(used)] = 1
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -173,6 +176,8 @@ class _Collector:
         with self.lock:
             if msg.tick >= self._n_steps or (self.realtime and msg.tick < self.latest_tick - self.stale_ticks):
                 return  # realtime: the world rejects it too, computed from a pose long gone
+            if not self._act.admits(np.asarray(msg.xi))[()]:
+                return
             self._adj[msg.tick, msg.agent] = 0
             self._adj[msg.tick, msg.agent, list(msg.used)] = 1
 

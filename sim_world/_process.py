@@ -29,7 +29,6 @@ from topology import build_schedule
 
 __all__ = ["WorldProcess", "run_world"]
 
-_C_TOL = 1e-9
 _CHECKPOINT_EVERY_S = 0.2
 _REBASE_AFTER_PERIODS = 5
 
@@ -88,7 +87,7 @@ class WorldProcess(Node):
         if key != self._cmd_keys[msg.agent]:
             self.channels["cmd"].rejected[(key, "agent id does not match key")] += 1
             return
-        if not self._act.is_full and self._act.residual(np.asarray(msg.xi))[()] > _C_TOL:  # full: C is everything
+        if not self._act.admits(np.asarray(msg.xi))[()]:
             self.channels["cmd"].rejected[(key, "outside actuation set C")] += 1
             return
         self._accept(msg, key)
@@ -101,9 +100,9 @@ class WorldProcess(Node):
             return
         n = self.group.dim
         xi = np.asarray(msg.xi).reshape(-1, n)
-        outside = self._act.residual(xi) > _C_TOL
+        admitted = self._act.admits(xi)
         for i, k in enumerate(msg.agents):
-            if outside[i]:
+            if not admitted[i]:
                 self.channels["cmds"].rejected[(key, "outside actuation set C")] += 1
                 continue
             self._accept(Cmd(v=msg.v, agent=k, tick=msg.tick, seq=msg.seq, xi=msg.xi[i * n:(i + 1) * n],

@@ -107,6 +107,12 @@ class Actuation:
         """‖ξ − Π_C(ξ)‖ per agent; zero iff ξ ∈ C."""
         return np.linalg.norm(xi - self.project(xi), axis=-1)
 
+    def admits(self, xi: np.ndarray, *, tol: float = 1e-9) -> np.ndarray:
+        """Per agent: is ξ in C (to `tol`)? What the world integrates and the coordinator records, nothing else."""
+        if self.is_full:
+            return np.ones(np.shape(xi)[:-1], dtype=bool)
+        return self.residual(np.asarray(xi, dtype=float)) <= tol
+
 
 # Named actuation sets of the paper.
 def steering_actuation(group: type[LieGroup]) -> Actuation:

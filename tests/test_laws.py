@@ -239,3 +239,11 @@ def test_bad_law_configuration_is_refused_with_a_clear_error():
         Actuation.of([0, 0, 0], [[1.0], [1.0], [0.0]])
     with pytest.raises(ValueError, match="unknown law"):
         get_law("nope")
+
+
+def test_actuation_admits_exactly_its_set():
+    act = steering_actuation(SE2)  # ξ = (1, 0, u): unit forward speed, free turning
+    xi = np.array([[1.0, 0.0, 0.3], [1.0, 0.0, -2.0], [2.0, 0.0, 0.0], [1.0, 1e-6, 0.0], [1.0, 1e-12, 0.0]])
+    np.testing.assert_array_equal(act.admits(xi), [True, True, False, False, True])
+    assert act.admits(xi[2]).shape == () and not act.admits(xi[2])
+    assert Actuation.full(3).admits(xi).all()  # full actuation: C is the whole algebra
