@@ -62,6 +62,7 @@ class _Collector:
         self.d, self.n_alg, self.m = G.matrix_dim, G.dim, node.law.aux_dim
         self._act = node.law.actuation  # a command the world refuses (outside C) delivered nothing either
         self.lock = threading.Lock()
+        self._tick_in = threading.Condition(self.lock)
         # Preallocated for the whole run: a long run's memory must not grow with Python objects per message. In
         # files under spill_dir (coordinator/_spill.py): rows the run has moved past leave resident memory.
         T, n = sc.n_steps, sc.n_agents
@@ -128,8 +129,15 @@ class _Collector:
             self._alive[t, list(msg.alive)] = True
             self.latest_tick = max(self.latest_tick, t)
             self.n_messages += 1
+            self._tick_in.notify_all()
         if msg.tick >= self.sc.n_steps - 1:
             self.done.set()
+
+    def wait_all_ticks(self, timeout_s: float) -> bool:
+        """The world's `done` event and its last ticks travel on different keys: wait for the ticks still on
+        their way, so what is shown and written at the end is the whole run."""
+        with self._tick_in:
+            return self._tick_in.wait_for(lambda: self.n_ticks >= self.sc.n_steps, timeout=timeout_s)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         msg = self.node.channels["state"].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
@@ -545,6 +553,8 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
             status.update(_status_line(sc, collector, node, rate))
             collector.done.wait(0.1)
         # the end (100 % when it completed), at the run's mean rate: a run shorter than a rate window has no other
+        if collector.done.is_set() and not failure:
+            collector.wait_all_ticks(timeout_s=2.0)
         mean_rate = collector.n_messages / max(time.monotonic() - collector.t0, 1e-9)
         status.update(_status_line(sc, collector, node, mean_rate), force=True)
         status.finish()

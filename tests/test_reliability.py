@@ -151,10 +151,38 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     first = {}
     for _, m in poses[j:]:
         first.setdefault(m.agent, m)
-    assert sorted(first) == list(range(n)) and {m.tick for m in first.values()} == {c}, first
-    for k, m in first.items():
+    # the restarted world is a new zenoh peer: its first poses can go out before it has met this test's session
+    # (the agents, which it waited for, have them), so not every tick-c pose need reach the test
+    assert sorted(first) == list(range(n)) and min(m.tick for m in first.values()) == c, first
+    at_c = {m.agent: m for _, m in poses[j:] if m.tick == c}
+    assert at_c, "no pose of the checkpoint tick heard after the restart"
+    for k, m in at_c.items():
         np.testing.assert_allclose(np.asarray(m.g).reshape(d, d), g_ckpt[k], rtol=0, atol=1e-12)
     np.testing.assert_allclose(tr.g[c], g_ckpt, rtol=0, atol=1e-12)  # and so is the recording at tick c
+
+
+def _lockstep_then_signal(sc, tmp_path, run_id: str, *, target, sig, extra=()):
+    """A lockstep run, then `sig` to the process `target(run_id)` names, 50 ticks in: the run must end with exit 3
+    (not hang) and leave no process behind. Returns (summary, output)."""
+    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", run_id, *extra)
+    lines = _Lines(proc)
+    ticks = None
+    try:
+        lines.wait_for("coordinator: start", timeout=60)
+        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
+        ticks.wait(50)
+        os.kill(target(run_id), sig)
+        t0 = time.monotonic()
+        assert proc.wait(timeout=30) == 3, lines.text()
+        print(f"lockstep run ended {time.monotonic() - t0:.1f} s after signal {sig}")
+    finally:
+        if ticks:
+            ticks.close()
+        if proc.poll() is None:
+            proc.kill()
+    _, summary = R.load(out)
+    assert _wait_gone(run_id, timeout_s=10) == []
+    return summary, lines.text()
 
 
 def test_killed_world_ends_a_lockstep_run_with_a_clear_message_not_a_hang(tmp_path):
@@ -164,27 +192,11 @@ def test_killed_world_ends_a_lockstep_run_with_a_clear_message_not_a_hang(tmp_pa
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=30.0, seed=SEED)
     # the agents' own pose timeout (2 × stall) must not be what ends the run: the coordinator names the world first
     sc = msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime, stall_timeout_s=5.0))
-    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "rel-world-lockstep", "--no-ghost")
-    lines = _Lines(proc)
-    ticks = None
-    try:
-        lines.wait_for("coordinator: start", timeout=60)
-        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
-        ticks.wait(50)
-        os.kill(_pid_of("rel-world-lockstep", "world"), signal.SIGKILL)
-        t0 = time.monotonic()
-        assert proc.wait(timeout=30) == 3, lines.text()
-        print(f"lockstep run ended {time.monotonic() - t0:.1f} s after the world's SIGKILL")
-    finally:
-        if ticks:
-            ticks.close()
-        if proc.poll() is None:
-            proc.kill()
-    _, summary = R.load(out)
+    summary, text = _lockstep_then_signal(sc, tmp_path, "rel-world-lockstep", target=lambda r: _pid_of(r, "world"),
+                                          sig=signal.SIGKILL, extra=("--no-ghost",))
     assert re.fullmatch(r"the world (exited with code -9|process is gone)", summary["failure"]), summary["failure"]
-    assert "FAILED: the world" in lines.text() and "restart" not in lines.text(), lines.text()
+    assert "FAILED: the world" in text and "restart" not in text, text
     assert summary["ticks"] < sc.n_steps
-    assert _wait_gone("rel-world-lockstep", timeout_s=10) == []
 
 
 def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
@@ -236,27 +248,11 @@ def test_stopped_agent_stalls_lockstep_with_a_clear_message_not_a_hang(tmp_path)
 
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=30.0, seed=SEED)
     sc = msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime, stall_timeout_s=1.5))
-    proc, out = _spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "rel-stall")
-    lines = _Lines(proc)
-    ticks = None
-    try:
-        lines.wait_for("coordinator: start", timeout=60)
-        ticks = _Ticks(sc, json.loads((out / "run.json").read_text()))
-        ticks.wait(50)
-        os.kill(_agent_pid("rel-stall", 2), signal.SIGSTOP)
-        t0 = time.monotonic()
-        assert proc.wait(timeout=30) == 3, lines.text()
-        print(f"lockstep stall reported and run ended {time.monotonic() - t0:.1f} s after SIGSTOP")
-    finally:
-        if ticks:
-            ticks.close()
-        if proc.poll() is None:
-            proc.kill()
-    _, summary = R.load(out)
+    summary, _ = _lockstep_then_signal(sc, tmp_path, "rel-stall", target=lambda r: _agent_pid(r, 2),
+                                       sig=signal.SIGSTOP)
     # the stopped agent is named; its ring neighbours, waiting for its state, may be listed with it
     listed = re.search(r"agents \[([\d, ]+)\] within 1\.5 s", summary["failure"])
     assert listed and 2 in {int(x) for x in listed.group(1).split(",")}, summary["failure"]
-    assert _wait_gone("rel-stall", timeout_s=10) == []
 
 
 def test_dead_coordinator_makes_everyone_stop(tmp_path):
