@@ -450,7 +450,7 @@ def test_yaml_subset_parser_rejects_what_it_does_not_support():
 
 
 def test_yaml_subset_parser_agrees_with_pyyaml(doc):
-    yaml = pytest.importorskip("yaml")  # not a dependency: checked where it happens to be installed
+    import yaml  # the test extra's PyYAML: the full parser the subset one must agree with
     assert doc == yaml.safe_load(COMPOSE.read_text())
 
 
