@@ -24,7 +24,7 @@ from collections import Counter
 import numpy as np
 import zenoh
 
-from agent._links import LinkLatency, report_every_ticks
+from agent._links import LinkReporter
 from swarm._node import Node, wall_ns
 from swarm._outbox import Outbox
 from swarm.laws import Neighbourhood
@@ -105,16 +105,7 @@ class HostedAgents(Node):
         self._received = np.zeros(n, dtype=np.int64)  # states heard per sender (each feeds every link it has here)
         self._zenoh_dropped = np.zeros(n, dtype=np.int64)  # sequence gaps per sender
         self._used = np.zeros(len(self.link_edges), dtype=np.int64)
-        # per-link latency for the recorder (agent/_links.py); on the perfect path a link adds no delay of its own,
-        # so a state's latency is summed once per sender there and spread onto its links at the report
-        self._latency = LinkLatency(self.link_edges)
-        self._latency_at = self._latency.positions()
-        self._snd_n = np.zeros(n, dtype=np.int64)
-        self._snd_sum_ms = np.zeros(n)
-        self._snd_max_ms = np.zeros(n)
         self._transit_ms = np.zeros(n)  # of the newest state heard from each agent
-        self._report_every = report_every_ticks(sc.dt_s)
-        self._next_report = self._report_every
         self._cond = threading.Condition()
         self._poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tick → (agents, g)
         self._dead: set[int] = set()  # agents elsewhere whose token is gone
@@ -140,8 +131,10 @@ class HostedAgents(Node):
         self._cmd_pub = declare_publisher(self.session, self._cmd_key, congestion="block", express=realtime)
         self._outbox = (Outbox({"state": self._state_pub, "cmd": self._cmd_pub}, name=f"host-{self.block}-outbox")
                         if realtime else None)
-        self._links_key = self.keys.link_stats(self.block)
-        self._links_pub = declare_publisher(self.session, self._links_key, congestion="drop")  # as a single agent's
+        # per-link latency for the recorder (agent/_links.py); on the perfect path a link adds no delay of its own,
+        # so a state's latency is summed once per sender there and spread onto its links at the report
+        self._links = LinkReporter(self.link_edges, session=self.session, key=self.keys.link_stats(self.block),
+                                   channel=self.channels["links"], dt_s=sc.dt_s, n_senders=n)
         s = self.session
         self._subs = [s.declare_subscriber(self.keys.poses(self.block), self._on_poses),
                       s.declare_subscriber(self.keys.control("fault"), self._on_fault)]
@@ -205,9 +198,7 @@ class HostedAgents(Node):
                 self.latencies_ms.append(transit_ms)
             self._transit_ms[agents] = transit_ms
             if self.perfect:
-                self._snd_n[agents] += 1
-                self._snd_sum_ms[agents] += transit_ms
-                self._snd_max_ms[agents] = np.maximum(self._snd_max_ms[agents], transit_ms)
+                self._links.latency.add_senders(agents, transit_ms)
                 a = agents[newer]
                 self._g[a], self._aux_j[a], self._xi_j[a] = g[newer], aux[newer], xi[newer]
                 self._tick_j[a], self._seq_j[a], self._rx_ns[a] = tick, seq[newer], now
@@ -229,7 +220,7 @@ class HostedAgents(Node):
                         else:
                             heapq.heappush(self._delayed, (time.monotonic() + decision.delay_s, int(seq[i]), j, k,
                                                            (payload, tick)))
-                            self._latency.add(self._latency_at[(j, k)], transit_ms + 1e3 * decision.delay_s)
+                            self._links.latency.add(self._links.at[(j, k)], transit_ms + 1e3 * decision.delay_s)
             self._cond.notify_all()
 
     def _out_here(self, j: int) -> list[int]:
@@ -470,12 +461,12 @@ class HostedAgents(Node):
                             delay_s = link.offer(tick, (g_tab[j], aux_tab[j], self._xi_j[j].copy()),
                                                  up=(j, k) in up_set)
                             if delay_s is not None:
-                                self._latency.add(self._latency_at[(j, k)], self._transit_ms[j] + 1e3 * delay_s)
+                                self._links.latency.add(self._links.at[(j, k)], self._transit_ms[j] + 1e3 * delay_s)
                     got[k] = receive(self.group, links, tick, g[i], dt_s=sc.dt_s, radius_m=self._radius,
                                      compensate_delay=sc.channel.compensate_delay)
                 xi, used = self._step_links(agents, got)
             self._publish_cmds(tick, agents, xi, used)
-            self._report_links(tick)
+            self._links.maybe_report(tick, self._cond)
             tick += 1
 
     def run_realtime(self) -> None:
@@ -528,7 +519,7 @@ class HostedAgents(Node):
             else:
                 xi, used = self._step_links(agents, self._fresh_by_link(agents, g, tick, up, latest, dead, now))
             self._publish_cmds(tick, agents, xi, used)
-            self._report_links(tick)
+            self._links.maybe_report(tick, self._cond)
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
@@ -578,20 +569,6 @@ class HostedAgents(Node):
             out[k] = (srcs, np.asarray(lams), np.asarray(auxs)) if srcs else ([], None, None)
         return out
 
-    def _report_links(self, tick: int, *, final: bool = False) -> None:
-        """Once every `_report_every` ticks (and at the end): the in-links' latencies since the last report."""
-        if not final and tick < self._next_report:
-            return
-        self._next_report = tick + self._report_every
-        with self._cond:
-            self._latency.add_senders(self._snd_n, self._snd_sum_ms, self._snd_max_ms)
-            self._snd_n[:] = 0
-            self._snd_sum_ms[:] = 0.0
-            self._snd_max_ms[:] = 0.0
-            msg = self._latency.report(tick, tick * self.scenario.dt_s)
-        if msg is not None:
-            self._links_pub.put(self.channels["links"].encode(msg, key=self._links_key))
-
     def _stall(self, why: str) -> None:
         self.counters["stalls"] += 1
         self.event("stall", why)
@@ -605,7 +582,7 @@ class HostedAgents(Node):
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
         self._close_outbox()
-        self._report_links(self._tick, final=True)
+        self._links.maybe_report(self._tick, self._cond, final=True)
         self.report_counters()
 
     def _close_outbox(self) -> None:

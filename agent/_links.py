@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from swarm._wire import SCHEMA_VERSION, LinkStats
+from swarm.transport import declare_publisher
 
-__all__ = ["LinkLatency", "report_every_ticks"]
+__all__ = ["LinkLatency", "LinkReporter", "report_every_ticks"]
 
 _REPORT_PERIOD_S = 1.0
 
@@ -25,12 +26,16 @@ class LinkLatency:
     """Sums per link j ⇝ k (`edges`, (E, 2), sorted by k then j) since the last `report`; not thread-safe (the
     caller holds its lock)."""
 
-    def __init__(self, edges: np.ndarray) -> None:
+    def __init__(self, edges: np.ndarray, *, n_senders: int = 0) -> None:
         e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
         self.edges = e[np.lexsort((e[:, 0], e[:, 1]))]
         self.n = np.zeros(len(self.edges), dtype=np.int64)
         self.sum_ms = np.zeros(len(self.edges))
         self.max_ms = np.zeros(len(self.edges))
+        # per sender (agent ids < n_senders), for `add_senders`: spread onto its links at the report
+        self._snd_n = np.zeros(n_senders, dtype=np.int64)
+        self._snd_sum_ms = np.zeros(n_senders)
+        self._snd_max_ms = np.zeros(n_senders)
 
     def add(self, e: int, ms: float) -> None:
         """One state passed the channel model on link `e` (an index into `edges`), `ms` late."""
@@ -40,13 +45,24 @@ class LinkLatency:
         if ms > self.max_ms[e]:
             self.max_ms[e] = ms
 
-    def add_senders(self, n: np.ndarray, sum_ms: np.ndarray, max_ms: np.ndarray) -> None:
-        """Per-sender sums (arrays over agent ids) onto every link from that sender: where links add no delay of
-        their own, a state is as late on each of them as it was arriving."""
+    def add_senders(self, senders: np.ndarray, ms: float) -> None:
+        """One state from each of `senders` arrived `ms` late, for every link from it: where links add no delay of
+        their own, a state is as late on each of them as it was arriving (summed per sender, spread at the report)."""
+        ms = max(0.0, float(ms))
+        self._snd_n[senders] += 1
+        self._snd_sum_ms[senders] += ms
+        self._snd_max_ms[senders] = np.maximum(self._snd_max_ms[senders], ms)
+
+    def _spread_senders(self) -> None:
+        if not len(self._snd_n):
+            return
         src = self.edges[:, 0]
-        self.n += n[src]
-        self.sum_ms += sum_ms[src]
-        np.maximum(self.max_ms, max_ms[src], out=self.max_ms)
+        self.n += self._snd_n[src]
+        self.sum_ms += self._snd_sum_ms[src]
+        np.maximum(self.max_ms, self._snd_max_ms[src], out=self.max_ms)
+        self._snd_n[:] = 0
+        self._snd_sum_ms[:] = 0.0
+        self._snd_max_ms[:] = 0.0
 
     def positions(self) -> dict[tuple[int, int], int]:
         """(j, k) → the position of link j ⇝ k in `edges`."""
@@ -54,6 +70,7 @@ class LinkLatency:
 
     def report(self, tick: int, t_s: float) -> LinkStats | None:
         """The period's message (links that delivered nothing are left out), or None; the sums start again."""
+        self._spread_senders()
         n, total, peak = self.n.copy(), self.sum_ms.copy(), self.max_ms.copy()
         self.clear()
         got = np.flatnonzero(n)
@@ -73,3 +90,29 @@ class LinkLatency:
         self.n[:] = 0
         self.sum_ms[:] = 0.0
         self.max_ms[:] = 0.0
+
+
+class LinkReporter:
+    """A process's in-link latencies (`latency`, a LinkLatency; `at`: (j, k) → its link's position), put to the
+    recorder once every `report_every_ticks` and at the end. For the recorder alone: a lost report is a gap in a
+    plot, never worth stalling the control loop (DROP)."""
+
+    def __init__(self, edges: np.ndarray, *, session, key: str, channel, dt_s: float, n_senders: int = 0) -> None:
+        self.latency = LinkLatency(edges, n_senders=n_senders)
+        self.at = self.latency.positions()
+        self._dt_s = dt_s
+        self._every = report_every_ticks(dt_s)
+        self._next = self._every
+        self._key, self._channel = key, channel
+        self._pub = declare_publisher(session, key, congestion="drop")
+
+    def maybe_report(self, tick: int, lock, *, final: bool = False) -> None:
+        """At a period's end (or `final`): the latencies since the last report, the sums read under `lock` (the
+        receiving callbacks' lock)."""
+        if not final and tick < self._next:
+            return
+        self._next = tick + self._every
+        with lock:
+            msg = self.latency.report(tick, tick * self._dt_s)
+        if msg is not None:
+            self._pub.put(self._channel.encode(msg, key=self._key))

@@ -15,7 +15,7 @@ from collections import defaultdict
 import numpy as np
 import zenoh
 
-from agent._links import LinkLatency, report_every_ticks
+from agent._links import LinkReporter
 from swarm._node import Node, wall_ns
 from swarm._outbox import Outbox
 from swarm.laws import Neighbourhood
@@ -56,10 +56,6 @@ class AgentProcess(Node):
         self.link = {j: {"received": 0, "used": 0, "zenoh_dropped": 0} for j in self.in_neighbours}
         # The receiving ends of the in-links: schedule, scripted and live faults, channel model.
         self.in_links = build_in_links(sc, agent_id, sources=self.in_neighbours)
-        self._latency = LinkLatency(np.array([(j, agent_id) for j in self.in_neighbours], dtype=np.intp))
-        self._latency_at = {j: i for (j, _), i in self._latency.positions().items()}
-        self._report_every = report_every_ticks(sc.dt_s)
-        self._next_report = self._report_every
         self.faults = LinkFaults()  # live faults (`swarm fail`, …); scripted ones are in the schedule
         self._pending_faults: list[tuple[int, object]] = []  # (from tick, Fault) received, not yet applied
         self._offered: dict[int, int] = dict.fromkeys(self.in_neighbours, -1)  # j → last tick offered to its link
@@ -78,9 +74,9 @@ class AgentProcess(Node):
                                           express=realtime)
         self._outbox = (Outbox({"state": self._state_pub, "cmd": self._cmd_pub}, name=f"agent-{agent_id}-outbox")
                         if realtime else None)
-        # for the recorder alone, once a second: a lost report is a gap in a plot, never worth stalling the loop
-        self._links_key = self.keys.link_stats(format_block(agent_id, agent_id))
-        self._links_pub = declare_publisher(self.session, self._links_key, congestion="drop")
+        self._links = LinkReporter(np.array([(j, agent_id) for j in self.in_neighbours], dtype=np.intp),
+                                   session=self.session, key=self.keys.link_stats(format_block(agent_id, agent_id)),
+                                   channel=self.channels["links"], dt_s=sc.dt_s)
         self._subs = [self.session.declare_subscriber(self.keys.pose(agent_id), self._on_pose)]
         self._subs += [self.session.declare_subscriber(self.keys.state(j), self._on_state) for j in self.in_neighbours]
         if self.in_neighbours:  # in-neighbours hosted in a block publish there
@@ -151,7 +147,7 @@ class AgentProcess(Node):
                     self.in_links[j].counts[f"dropped: {decision.reason}"] += 1
                 else:
                     heapq.heappush(self._delayed, (time.monotonic() + decision.delay_s, msg.seq, msg))
-                    self._latency.add(self._latency_at[j], transit_ms + 1e3 * decision.delay_s)
+                    self._links.latency.add(self._links.at[(j, self.k)], transit_ms + 1e3 * decision.delay_s)
             if self._wake_on_state:
                 self._cond.notify_all()
 
@@ -301,10 +297,10 @@ class AgentProcess(Node):
                     msg, transit_ms = got[j]
                     delay_s = self.in_links[j].offer(tick, self._payload(msg), up=j in up)
                     if delay_s is not None:
-                        self._latency.add(self._latency_at[j], transit_ms + 1e3 * delay_s)
+                        self._links.latency.add(self._links.at[(j, self.k)], transit_ms + 1e3 * delay_s)
             cmd = self._step_law(pose, *self._receive(pose))
             self._cmd_pub.put(self.channels["cmd"].encode(cmd, key=self._cmd_key))
-            self._report_links(tick)
+            self._links.maybe_report(tick, self._cond)
             tick += 1
 
     def run_realtime(self) -> None:
@@ -342,7 +338,7 @@ class AgentProcess(Node):
             self.counters["neighbour states too old"] += too_old
             cmd = self._step_realtime(pose, fresh)
             self._outbox.offer("cmd", lambda _seq, cmd=cmd: self.channels["cmd"].encode(cmd, key=self._cmd_key))
-            self._report_links(pose.tick)
+            self._links.maybe_report(pose.tick, self._cond)
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
@@ -374,16 +370,6 @@ class AgentProcess(Node):
                 sources = [j for j, ok in zip(sources, near.tolist(), strict=True) if ok]
                 lam, aux = lam[near], aux[near]
         return self._step_law(pose, sources, lam, aux if sources else None)
-
-    def _report_links(self, tick: int, *, final: bool = False) -> None:
-        """Once every `_report_every` ticks (and at the end): the in-links' latencies since the last report."""
-        if not final and tick < self._next_report:
-            return
-        self._next_report = tick + self._report_every
-        with self._cond:
-            msg = self._latency.report(tick, tick * self.scenario.dt_s)
-        if msg is not None:
-            self._links_pub.put(self.channels["links"].encode(msg, key=self._links_key))
 
     def _leave(self, tick: int) -> None:
         """A scripted `kill`: stop at this tick as if the robot had died (its token goes, nothing more is sent)."""
@@ -444,7 +430,7 @@ class AgentProcess(Node):
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
         self.stopped.wait()
         self._close_outbox()
-        self._report_links(self._tick, final=True)
+        self._links.maybe_report(self._tick, self._cond, final=True)
         lat = np.asarray(self.latencies_ms)
         links = {str(j): {**v, "channel": dict(self.in_links[j].counts)} for j, v in self.link.items()}
         self.report_counters({"links": links,
