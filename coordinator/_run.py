@@ -30,6 +30,7 @@ from swarm.scenario import Scenario, initial_state
 from swarm.trajectory import Trajectory
 from swarm.transport import ZenohOptions, free_tcp_endpoint
 from swarm.wire import SECRET_ENV, new_secret
+from topology import build_schedule
 from topology._check import survivor_connectivity
 
 __all__ = ["RunResult", "check_viewer_url", "make_run_id", "run_swarm"]
@@ -365,6 +366,9 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
         raise ValueError(f"--topology: peer or router, not {topology!r}")
     if agents_per_process < 1:
         raise ValueError(f"--agents-per-process: at least 1, got {agents_per_process}")
+    # the checks that need the graph (swarm/ cannot: a scripted `link` on a link the graph lacks), once, here:
+    # every child would otherwise fail on it at start-up
+    build_schedule(sc)
     if view_url is not None:
         check_viewer_url(view_url)
     if zenoh_config is not None:

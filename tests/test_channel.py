@@ -224,10 +224,16 @@ def test_scripted_link_event_changes_the_links_decisions_exactly_from_its_tick()
     assert link.counts["dropped: loss"] == sum(not d.delivered and d.reason == "loss" for d in want) > 0
 
 
-def test_scripted_link_event_on_a_link_the_graph_does_not_have_is_refused():
+def test_scripted_link_event_on_a_link_the_graph_does_not_have_is_refused(tmp_path):
     sc = base(graph=GraphSpec(kind="ring"), events=[EventSpec(t_s=1.0, action="link", edge=(0, 2), loss=0.5)])
     with pytest.raises(ScenarioError, match=r"events\[0\]\.edge: \[0, 2\] is not a link of the graph"):
         build_schedule(sc)
+    # `swarm run` says so before it starts anything (its children would each fail on it)
+    from coordinator._run import run_swarm
+
+    with pytest.raises(ScenarioError, match=r"events\[0\]\.edge: \[0, 2\] is not a link of the graph"):
+        run_swarm(sc, out_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
 
 
 def test_link_faults_partition_cuts_agents_named_in_no_group():
