@@ -74,7 +74,7 @@ def find_run(run: str | None, *, runs_dir: Path = Path("runs")) -> dict:
 def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = None, run_id: str | None = None,
                timeout_s: float = 5.0, zenoh_config: str | None = None) -> str:
     """Deliver a fault to the coordinator of a running swarm; returns its acknowledgement."""
-    from swarm.transport import LivelinessWatcher, ZenohOptions, open_session
+    from swarm.transport import LivelinessWatcher, ZenohOptions, config_file_path, open_session
 
     secret_hex = os.environ.get(SECRET_ENV)
     if endpoint is None:
@@ -85,8 +85,8 @@ def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = N
         raise LookupError("with -e ENDPOINT, also give --run RUN_ID")
     if secret_hex is None:
         raise LookupError(f"the run secret: set ${SECRET_ENV} (runs/<run-id>/run.json, coordinator host)")
-    if zenoh_config is not None and not Path(zenoh_config).is_file():
-        raise ValueError(f"--zenoh-config: no file {zenoh_config}")
+    if zenoh_config is not None:
+        zenoh_config = str(config_file_path(zenoh_config))
     keys = Keys(run_id)
     key = keys.control("fault")
     payload = Channel(Fault, secret=bytes.fromhex(secret_hex) if secret_hex else None).encode(fault, key=key)

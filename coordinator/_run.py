@@ -28,7 +28,7 @@ from swarm.metrics import e_lic, e_ric
 from swarm.report import convergence_report
 from swarm.scenario import Scenario, initial_state
 from swarm.trajectory import Trajectory
-from swarm.transport import ZenohOptions, free_tcp_endpoint
+from swarm.transport import ZenohOptions, config_file_path, free_tcp_endpoint
 from swarm.wire import SECRET_ENV, new_secret
 from topology import build_schedule
 from topology._check import survivor_connectivity
@@ -372,9 +372,7 @@ def run_swarm(sc: Scenario, *, clock: str | None = None, out_dir: Path | None = 
     if view_url is not None:
         check_viewer_url(view_url)
     if zenoh_config is not None:
-        zenoh_config = Path(zenoh_config).resolve()  # the children may not share this working directory's view
-        if not zenoh_config.is_file():
-            raise ValueError(f"--zenoh-config: no file {zenoh_config}")
+        zenoh_config = config_file_path(zenoh_config)  # absolute: the children may not share this directory
     run_id = run_id or make_run_id(sc)
     out = Path(out_dir) if out_dir else Path("runs") / run_id
     (out / "logs").mkdir(parents=True, exist_ok=True)

@@ -167,8 +167,13 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if not 0 <= args.id < sc.n_agents:
         print(f"swarm agent: --id {args.id}: the scenario has agents 0..{sc.n_agents - 1}", file=sys.stderr)
         return 2
-    agent = AgentProcess(sc, agent_id=args.id, run_id=args.run_id, zenoh_options=ZenohOptions.from_cli_args(args),
-                         clock=args.clock or sc.runtime.clock, rejoin=args.rejoin)
+    try:
+        agent = AgentProcess(sc, agent_id=args.id, run_id=args.run_id,
+                             zenoh_options=ZenohOptions.from_cli_args(args), clock=args.clock or sc.runtime.clock,
+                             rejoin=args.rejoin)
+    except ValueError as exc:  # as the world's and a host's: e.g. a --zenoh-config file that is not there
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
     # a rejoining agent learns only while running whether the run can take it back
     return _serve(agent, command="agent", input_errors=(ValueError,))
 

@@ -33,6 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal, Self, get_args
 
 import zenoh
@@ -44,6 +45,7 @@ __all__ = [
     "ZenohOptions",
     "add_cli_args",
     "close_session",
+    "config_file_path",
     "declare_publisher",
     "declare_token",
     "free_tcp_endpoint",
@@ -183,7 +185,7 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
     else:
         # A zenoh config file (TLS certificates, site settings) is the base; this process's own flags go on
         # top, and empty endpoint lists leave the file's endpoints alone.
-        config = zenoh.Config.from_file(str(opts.config_file))
+        config = zenoh.Config.from_file(str(config_file_path(opts.config_file)))
         if not opts.connect:
             conf.pop("connect")
         for key, value in _flatten(conf):
@@ -193,6 +195,15 @@ def to_config(opts: ZenohOptions) -> zenoh.Config:
     for key, value in opts.extra.items():
         config.insert_json5(key, json.dumps(value))
     return config
+
+
+def config_file_path(path: str | Path) -> Path:
+    """`--zenoh-config FILE` as an absolute path (children may run elsewhere), or a one-line ValueError when there is
+    no such file (zenoh's own error is a traceback from deep in its loader)."""
+    p = Path(path).resolve()
+    if not p.is_file():
+        raise ValueError(f"--zenoh-config: no file {p}")
+    return p
 
 
 def _flatten(conf: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
