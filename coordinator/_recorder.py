@@ -599,12 +599,19 @@ class RunLogger:
         if m is None:
             e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
             m = np.zeros(len(self.links), dtype=bool)
-            if len(e) and len(self.links):
-                want = e[:, 0] * self.n + e[:, 1]
-                at = np.minimum(np.searchsorted(self._link_keys, want), len(self.links) - 1)
-                m[at[self._link_keys[at] == want]] = True
+            if len(e):
+                at = self._link_positions(e[:, 0], e[:, 1])
+                m[at[at >= 0]] = True
             self._masks[key] = m
         return m
+
+    def _link_positions(self, j, k) -> np.ndarray:
+        """The position of each link j ⇝ k in `self.links` (-1 for a pair that is not one of them)."""
+        want = np.asarray(j, dtype=np.int64) * self.n + np.asarray(k, dtype=np.int64)
+        if not self.links:
+            return np.full(np.shape(want), -1, dtype=np.intp)
+        at = np.minimum(np.searchsorted(self._link_keys, want), len(self.links) - 1)
+        return np.where(self._link_keys[at] == want, at, -1)
 
     def _log_links(self, b: TickBatch) -> None:
         B, n = len(b), self.n
@@ -742,11 +749,8 @@ class RunLogger:
         return unknown
 
     def _link_index(self, j: int, k: int) -> int | None:
-        if not self.links:
-            return None
-        want = j * self.n + k
-        at = int(np.searchsorted(self._link_keys, want))
-        return at if at < len(self.links) and self._link_keys[at] == want else None
+        at = int(self._link_positions(j, k))
+        return at if at >= 0 else None
 
     def errors(self, b: TickBatch) -> dict[str, np.ndarray]:
         """The convergence report's error series on these ticks alone, each tick judged on its live agents."""
