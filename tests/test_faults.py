@@ -28,6 +28,13 @@ def _swarm(tmp_path, *args) -> subprocess.CompletedProcess:
                           cwd=R.ROOT)
 
 
+def _acked(tmp_path, out, *args) -> str:
+    """A fault command through the CLI to the run writing `out`: its acknowledgement, asserted `ok: …` (exit 0)."""
+    ack = _swarm(tmp_path, *args, "--run", str(out))
+    assert ack.returncode == 0 and ack.stdout.startswith("ok: "), ack.stdout + ack.stderr
+    return ack.stdout
+
+
 class _Ticks:
     """Follows the run's world/tick feed over zenoh, to wait for a tick instead of sleeping. With `record`, it also
     keeps every tick, pose and command it hears, in arrival order: (monotonic s, message) in `ticks`, `poses`, `cmds`.
@@ -89,13 +96,11 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
         lines.wait_for("coordinator: start", timeout=60)
         info = json.loads((out / "run.json").read_text())
         ticks = _Ticks(sc, info)
-        ack = _swarm(tmp_path, "fail", "0-1", "--run", str(out))
-        assert ack.returncode == 0 and ack.stdout.startswith("ok: fail 0→1"), ack.stdout + ack.stderr
+        assert _acked(tmp_path, out, "fail", "0-1").startswith("ok: fail 0→1")
         lines.wait_for("agent/1: fault: link 0→1 failed", timeout=10)
         x = int(re.search(r"link 0→1 failed from tick (\d+)", lines.text()).group(1))
         ticks.wait(x + 60)
-        ack = _swarm(tmp_path, "heal", "0-1", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "heal", "0-1")
         lines.wait_for("agent/1: fault: healed 0→1", timeout=10)
         y = int(re.search(r"healed 0→1 from tick (\d+)", lines.text()).group(1))
         assert proc.wait(timeout=60) in (0, 1), lines.text()
@@ -146,15 +151,12 @@ def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tm
         bad = _swarm(tmp_path, "fail", "0-9", "--run", str(out))
         assert bad.returncode == 2 and "agent id" in bad.stdout, bad.stdout + bad.stderr
         assert _swarm(tmp_path, "fail", "zero-one", "--run", str(out)).returncode == 2
-        ack = _swarm(tmp_path, "link", "1-2", "--loss", "1.0", "--delay", "40ms", "--run", str(out))
-        assert ack.returncode == 0 and "loss 1" in ack.stdout, ack.stdout + ack.stderr
+        assert "loss 1" in _acked(tmp_path, out, "link", "1-2", "--loss", "1.0", "--delay", "40ms")
         lines.wait_for("agent/2: fault: link 1→2: loss 1, delay 40 ms", timeout=10)
-        ack = _swarm(tmp_path, "partition", "0,1", "/", "2,3", "--for", "500ms", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "partition", "0,1", "/", "2,3", "--for", "500ms")
         for k in range(4):
             lines.wait_for(f"agent/{k}: fault: partition 0,1 / 2,3", timeout=10)
-        ack = _swarm(tmp_path, "kill", "3", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "kill", "3")
         lines.wait_for("agent/3: lost", timeout=5)
         assert proc.wait(timeout=60) in (0, 1), lines.text()
     finally:
@@ -241,11 +243,6 @@ def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path
     lines = _Lines(proc)
     ticks = None
 
-    def swarm(*args):
-        ack = _swarm(tmp_path, *args, "--run", str(out))
-        assert ack.returncode == 0 and ack.stdout.startswith("ok: "), ack.stdout + ack.stderr
-        return ack.stdout
-
     def last_tick(agent: int, text: str) -> int:
         lines.wait_for(f"agent/{agent}: fault: {text}", timeout=20)
         return int(re.findall(rf"agent/{agent}: fault: {re.escape(text)}.* from tick (\d+)", lines.text())[-1])
@@ -268,16 +265,16 @@ def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path
         last_tick(3, "link 2→3 failed")
         last_tick(0, "link 3→0 failed")
         ticks.wait(x + n_for + 50)
-        assert swarm("heal").startswith("ok: heal every link")
+        assert _acked(tmp_path, out, "heal").startswith("ok: heal every link")
         h = max(last_tick(3, "healed 2→3"), last_tick(0, "healed 3→0"))
         ticks.wait(h + 50)
-        swarm("partition", "0,1", "/", "2,3", "--for", "1s")
+        _acked(tmp_path, out, "partition", "0,1", "/", "2,3", "--for", "1s")
         p = max(last_tick(k, "partition 0,1 / 2,3") for k in range(4))
         ticks.wait(p + n_for + 50)
-        swarm("partition", "0", "/", "1,2,3")
+        _acked(tmp_path, out, "partition", "0", "/", "1,2,3")
         q = max(last_tick(k, "partition 0 / 1,2,3") for k in range(4))
         ticks.wait(q + 50)
-        swarm("rejoin")
+        _acked(tmp_path, out, "rejoin")
         r = max(last_tick(k, "rejoined") for k in range(4))
         ticks.wait(r + 60)
         proc.send_signal(signal.SIGINT)

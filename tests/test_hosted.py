@@ -147,7 +147,7 @@ def test_batches_are_validated_entry_by_entry():
 
 
 def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path):
-    from tests.test_faults import _swarm
+    from tests.test_faults import _acked
     from tests.test_runtime import _Lines, _spawn
 
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
@@ -156,15 +156,12 @@ def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path)
     lines = _Lines(proc)
     try:
         lines.wait_for("coordinator: start", timeout=120)
-        ack = _swarm(tmp_path, "link", "1-2", "--loss", "1.0", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "link", "1-2", "--loss", "1.0")
         lines.wait_for("agent/2: fault: link 1→2: loss 1", timeout=10)
-        ack = _swarm(tmp_path, "partition", "0,1,2", "/", "3,4,5", "--for", "300ms", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "partition", "0,1,2", "/", "3,4,5", "--for", "300ms")
         for k in range(6):
             lines.wait_for(f"agent/{k}: fault: partition 0,1,2 / 3,4,5", timeout=10)
-        ack = _swarm(tmp_path, "kill", "4", "--run", str(out))
-        assert ack.returncode == 0, ack.stdout + ack.stderr
+        _acked(tmp_path, out, "kill", "4")
         lines.wait_for("agent/4: lost", timeout=5)  # its token is gone: the world and the coordinator see it
         assert proc.wait(timeout=120) in (0, 1), lines.text()
     finally:
