@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm._lie import SE2, SE3, LieGroup
+from swarm._lie import SE2, SE3, LieGroup, Rn
 
 __all__ = [
     "CircleFit",
@@ -728,10 +728,15 @@ def formation_error(
     if h.shape != (n_agents, d, d):
         raise ValueError(f"formation_error: {n_agents} poses of {d}×{d} need offsets of that shape, got {h.shape}")
     p = _as_pairs(pairs, n_agents)
+    flat = g.reshape(-1, n_agents, d, d)
+    if p is None and n_agents > ALL_PAIRS_MAX_N and not _is_se(G) and len(flat):
+        # (h_k⁻¹ h_j)⁻¹ g_k⁻¹ g_j = h_j⁻¹ (x_k⁻¹ x_j) h_j with the virtual poses x = g h⁻¹, and on SO(3) and Rⁿ the
+        # norm of a log is invariant under that conjugation: E_formation is the diameter of the x.
+        x = flat @ G.inverse(h)
+        return np.array([_row_group_diameter(G, row) for row in x]).reshape(lead)
     if p is None:
         p = _all_ordered_pairs(n_agents)
     p = p[p[:, 0] != p[:, 1]]
-    flat = g.reshape(-1, n_agents, d, d)
     out = np.zeros(len(flat))
     if len(p) == 0 or len(flat) == 0:
         return out.reshape(lead)
@@ -747,6 +752,24 @@ def formation_error(
             x = x * w
         np.maximum(out, np.sqrt(np.max(np.sum(x * x, axis=-1), axis=-1)), out=out)
     return out.reshape(lead)
+
+
+def _row_group_diameter(G: type[LieGroup], x: np.ndarray) -> float:
+    """max_{k,j} ‖log(x_k⁻¹ x_j)‖ of one sample (N, d, d) on SO(3) or Rⁿ, exact, by `_pruned_max`: the norm of the
+    log is a distance there (the rotation angle, the Euclidean one), so the triangle inequality through a centre c
+    (the rotation nearest the chordal mean) bounds every pair by ‖log(c⁻¹ x_k)‖ + ‖log(c⁻¹ x_j)‖."""
+    if not np.isfinite(x).all():
+        return math.nan
+    if issubclass(G, Rn):
+        return _row_diameter(G.log(x))
+    u, _, vt = np.linalg.svd(x.mean(axis=0))
+    c = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    spread = np.linalg.norm(G.log(c.T @ x), axis=-1)
+
+    def value(ks, js):
+        return np.linalg.norm(G.log(np.swapaxes(x[ks], -1, -2)[:, None] @ x[js][None]), axis=-1)
+
+    return _pruned_max(spread, value)
 
 
 def _headings(g: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ import pytest
 from sim_world import run_reference
 from swarm import _metrics
 from swarm import metrics as M
-from swarm.lie import SE2, SE3, SO3
+from swarm.lie import SE2, SE3, SO3, Rn
 from swarm.report import error_series
 from swarm.scenario import builtin_scenarios, load_scenario
 
@@ -94,6 +94,24 @@ def test_the_phase_pattern_error_of_a_large_swarm_equals_all_pairs():
     g = SE2.exp(np.stack([np.zeros_like(theta), np.zeros_like(theta), theta], axis=-1))
     phases = np.linspace(0, 2 * np.pi, n, endpoint=False)
     _close(M.phase_pattern_error(SE2, g, phases), _oracle_phase(SE2, g, phases), "phase pattern")
+
+
+def _oracle_formation(G, g, h):
+    e = G.log(G.inverse(G.inverse(h)[None, :, None] @ h[None, None, :])
+              @ (G.inverse(g)[:, :, None] @ g[:, None, :]))  # (T, k, j, n)
+    return np.sqrt(np.max(np.sum(e * e, axis=-1), axis=(-2, -1)))
+
+
+@pytest.mark.parametrize("G", [SO3, Rn.of(3)], ids=["SO3", "R3"])
+def test_the_formation_error_of_a_large_swarm_equals_all_pairs(G):
+    """N = 200 agents from anywhere (rotations up to π apart) to nearly in formation (1e-9)."""
+    rng = np.random.default_rng(SEED)
+    print(f"seed {SEED}, {G.name}")
+    n = 200
+    h = G.exp(rng.normal(size=(n, G.dim)))
+    for scale in (3.0, 1e-3, 1e-9):
+        g = G.exp(scale * rng.normal(size=(2, n, G.dim))) @ h[None]  # x = g h⁻¹ spread by `scale`
+        _close(M.formation_error(G, g, h), _oracle_formation(G, g, h), f"E_formation at scale {scale}")
 
 
 def test_agent_lists_read_as_ranges_and_counts_at_any_n():
