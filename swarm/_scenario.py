@@ -31,6 +31,7 @@ __all__ = [
     "GainsSpec",
     "GraphSpec",
     "InitSpec",
+    "RecordingSpec",
     "RuntimeSpec",
     "Scenario",
     "ScenarioError",
@@ -217,6 +218,28 @@ class RuntimeSpec(_Spec):
     startup_timeout_s: float = 60.0
 
 
+class RecordingSpec(_Spec):
+    """What the recording draws of a large swarm (docs/recordings.md#large-swarms). The truth is logged whole,
+    every tick, whatever these say: `swarm check` reads it back."""
+
+    # the agents drawn with labels, body axes, trails and estimates: a count (evenly spaced ids; all of them when
+    # the swarm has no more) or explicit ids; the others are one point cloud
+    agents_in_full: int | list[int] = 32
+    # more agents than this: no graph view, a summary of link states and delivered in-degree instead
+    graph_view_max_agents: int = 64
+    # more agents than this: aggregates (mean and max, quantiles) instead of one line per agent
+    series_max_agents: int = 32
+
+    def full_ids(self, n_agents: int) -> np.ndarray:
+        """The ids drawn in full, sorted."""
+        if isinstance(self.agents_in_full, int):
+            k = self.agents_in_full
+            if k >= n_agents:
+                return np.arange(n_agents)
+            return (np.arange(k, dtype=np.int64) * n_agents) // max(k, 1)
+        return np.unique(np.asarray(self.agents_in_full, dtype=np.int64))
+
+
 class Scenario(_Spec):
     name: str
     group: str
@@ -238,6 +261,7 @@ class Scenario(_Spec):
     events: list[EventSpec] = msgspec.field(default_factory=list)
     formation: FormationSpec | None = None
     splay: SplaySpec | None = None
+    recording: RecordingSpec | None = None  # none: RecordingSpec's defaults (`recording_spec`)
     record_every: int = 1
 
     # -- derived --------------------------------------------------------------------------------
@@ -353,6 +377,10 @@ class Scenario(_Spec):
             return SE2.from_parts(R, np.zeros((self.n_agents, 2)))
         return None
 
+    @property
+    def recording_spec(self) -> RecordingSpec:
+        return self.recording or RecordingSpec()
+
     def rng(self, stream: str) -> np.random.Generator:
         """Independent seeded streams per purpose, so adding one never shifts another."""
         key = {"poses": 0, "aux": 1, "graph": 2, "channel": 3, "sensing": 4, "frames": 5}[stream]
@@ -383,6 +411,7 @@ def _validate(sc: Scenario) -> Scenario:
     except ValueError as exc:
         raise ScenarioError(f"group: {exc}") from None
     _validate_patterns(sc, G)
+    _validate_recording(sc)
     law = sc.build_law()
     n, d = sc.n_agents, G.matrix_dim
     g = sc.graph
@@ -492,6 +521,26 @@ def _validate_patterns(sc: Scenario, G: type[LieGroup]) -> None:
             raise ScenarioError(f"splay.harmonics: must be ≥ 0 (0: ⌊N/2⌋), got {sp.harmonics}")
         if sp.phases_rad is not None and len(sp.phases_rad) != sc.n_agents:
             raise ScenarioError(f"splay.phases_rad: one angle per agent ({sc.n_agents}), got {len(sp.phases_rad)}")
+
+
+def _validate_recording(sc: Scenario) -> None:
+    r = sc.recording
+    if r is None:
+        return
+    if isinstance(r.agents_in_full, int):
+        if r.agents_in_full < 0:
+            raise ScenarioError(f"recording.agents_in_full: a count ≥ 0 or a list of agent ids, got {r.agents_in_full}")
+    else:
+        ids = list(r.agents_in_full)
+        bad = [k for k in ids if not 0 <= k < sc.n_agents]
+        if bad:
+            raise ScenarioError(f"recording.agents_in_full: agent ids in 0..{sc.n_agents - 1}, got {bad[0]}")
+        if len(set(ids)) != len(ids):
+            raise ScenarioError("recording.agents_in_full: each agent id at most once")
+    for name in ("graph_view_max_agents", "series_max_agents"):
+        v = getattr(r, name)
+        if v < 0:
+            raise ScenarioError(f"recording.{name}: a number of agents ≥ 0, got {v}")
 
 
 def _validate_link(spec: LinkChannelSpec, where: str) -> None:
@@ -623,7 +672,8 @@ def decode_scenario(data: bytes | str, *, source: str = "<scenario>") -> Scenari
 _STRUCT_AT = {"": Scenario, "gains": GainsSpec, "actuation": ActuationSpec, "graph": GraphSpec,
               "graph.schedule": ScheduleSpec, "init": InitSpec, "convergence": ConvergenceSpec,
               "runtime": RuntimeSpec, "channel": ChannelSpec, "channel.burst": BurstSpec, "sensing": SensingSpec,
-              "formation": FormationSpec, "splay": SplaySpec}
+              "formation": FormationSpec, "splay": SplaySpec,
+              "recording": RecordingSpec}
 
 
 def _field_error(msg: str) -> str:

@@ -26,6 +26,7 @@ from swarm.scenario import (
     InitSpec,
     LinkChannelSpec,
     LinkOverrideSpec,
+    RecordingSpec,
     RuntimeSpec,
     Scenario,
     ScheduleSpec,
@@ -148,10 +149,12 @@ REQUIRED = object()
 TABLES = {"": Scenario, "[gains]": GainsSpec, "[actuation]": ActuationSpec, "[graph]": GraphSpec,
           "[graph.schedule]": ScheduleSpec, "[init]": InitSpec, "[convergence]": ConvergenceSpec,
           "[runtime]": RuntimeSpec, "[channel]": ChannelSpec, "[[channel.links]]": LinkOverrideSpec,
-          "[[events]]": EventSpec, "[formation]": FormationSpec, "[splay]": SplaySpec, "[sensing]": SensingSpec}
+          "[[events]]": EventSpec, "[formation]": FormationSpec, "[splay]": SplaySpec, "[sensing]": SensingSpec,
+          "[recording]": RecordingSpec}
 # sub-tables and lists of tables: rows of their own (or, for burst, described inline in its row)
 NESTED = {("", "gains"), ("", "actuation"), ("", "graph"), ("", "init"), ("", "convergence"), ("", "runtime"),
-          ("", "channel"), ("", "events"), ("", "formation"), ("", "splay"), ("", "sensing"), ("[graph]", "schedule"),
+          ("", "channel"), ("", "events"), ("", "formation"), ("", "splay"), ("", "sensing"), ("", "recording"),
+          ("[graph]", "schedule"),
           ("[channel]", "links")}
 
 

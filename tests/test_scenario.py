@@ -53,6 +53,13 @@ def test_roundtrip_through_toml():
         ("[[events]]\nt_s = 1.0\naction = 'link'\nedge = [0, 9]\nloss = 0.1", "events[0].edge"),
         ("[[events]]\nt_s = 1.0\naction = 'fail'\nedge = [0, 1]\nloss = 0.1", "events[0].loss"),
         ("[[events]]\nt_s = 1.0\naction = 'lnk'\nedge = [0, 1]", "events[0].action"),
+        ("[recording]\nagents_in_ful = 3", "recording.agents_in_ful: unknown field"),
+        ("[recording]\nagents_in_full = -1", "recording.agents_in_full"),
+        ("[recording]\nagents_in_full = [0, 9]", "recording.agents_in_full: agent ids in 0..3"),
+        ("[recording]\nagents_in_full = [1, 1]", "recording.agents_in_full: each agent id at most once"),
+        ("[recording]\nagents_in_full = 'some'", "recording.agents_in_full"),
+        ("[recording]\ngraph_view_max_agents = -1", "recording.graph_view_max_agents"),
+        ("[recording]\nseries_max_agents = 1.5", "recording.series_max_agents"),
     ],
 )
 def test_malformed_scenario_names_the_field(extra, field):
@@ -61,6 +68,19 @@ def test_malformed_scenario_names_the_field(extra, field):
     msg = str(err.value)
     assert "\n" not in msg
     assert field in msg, msg
+
+
+def test_recording_options_pick_the_agents_drawn_in_full():
+    from swarm.scenario import RecordingSpec
+
+    assert decode_scenario(BASE).recording is None  # the defaults, and no [recording] table written back
+    assert "[recording]" not in decode_scenario(BASE).to_toml()
+    assert RecordingSpec().full_ids(6).tolist() == list(range(6))  # a small swarm: every agent in full
+    evenly = RecordingSpec().full_ids(1000)
+    assert len(evenly) == 32 and evenly[0] == 0 and np.all(np.diff(evenly) >= 31)
+    sc = decode_scenario(BASE + "[recording]\nagents_in_full = [3, 1]\ngraph_view_max_agents = 0\n")
+    assert sc.recording_spec.full_ids(4).tolist() == [1, 3] and sc.recording_spec.graph_view_max_agents == 0
+    assert decode_scenario(sc.to_toml()) == sc
 
 
 @pytest.mark.parametrize(
