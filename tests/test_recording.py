@@ -119,7 +119,9 @@ def test_scripted_fault_appears_at_its_time_and_in_the_link_states(faulted):
     assert events["scripted fail 0→1 for 0.3 s"] == round(0.5 / sc.dt_s)
     assert events["scripted 0→1 healed after 0.3 s"] == round(0.8 / sc.dt_s)
     assert events["scripted link 1→2: jitter_ms 0"] == round(0.2 / sc.dt_s)
-    assert any(text.startswith("agent 0 joined") for text in events)
+    # the joins heard together at start-up are one line per role
+    assert "agents 0–3 joined" in events and "world joined" in events
+    assert not any(text.startswith("agent 0 joined") for text in events)
     # the delivered graph has 0 ⇝ 1 off exactly over the fault
     tr, _ = R.load(out)
     off = np.flatnonzero(tr.adjacency[:, 1, 0] == 0)

@@ -40,6 +40,7 @@ from coordinator.recording._rerun import (
 from coordinator.recording._scene import TickBatch, error_stride, event_level, fault_text, summary_verdict
 from coordinator.recording._viewer import spawn_for_view
 from swarm.scenario import Scenario
+from swarm.text import agents_text
 from swarm.trajectory import Trajectory
 from swarm.wire import channels_for
 
@@ -106,6 +107,8 @@ class Recorder:
         self.flush_cpu_s = 0.0
         self.reconciled = 0
         self.failure: str | None = None  # the first thing that broke the recording (see _fail)
+        # joins or losses heard at one tick (all of start-up's before the first): said in one line once it has passed
+        self._alive_group: tuple[tuple[bool, int], dict[str, list[int]]] | None = None
         self._stop = threading.Event()
         self._stopped = False
         bus, keys = node.bus, node.keys
@@ -156,14 +159,10 @@ class Recorder:
     def _on_liveliness(self, key: str, alive: bool) -> None:
         parts = key.split("/")
         role, who = (parts[-2], parts[-1]) if len(parts) >= 2 else ("", "")
-        if role not in ("agent", "world"):
+        if role not in ("agent", "world") or (role == "agent" and not who.isdigit()):
             return
-        name = f"agent {who}" if role == "agent" else "world"
-        if alive:
-            self._queue((None, "INFO", f"{name} joined", self.collector.latest_tick))
-        elif not self.node.stopped.is_set():  # at the end everyone leaves: "world: done" already says so
-            self._queue((None, "ERROR", f"{name} lost: liveliness token gone (process died or disconnected)",
-                         self.collector.latest_tick))
+        if alive or not self.node.stopped.is_set():  # at the end everyone leaves: "world: done" already says so
+            self._queue(("alive", role, (int(who) if role == "agent" else 0, alive), self.collector.latest_tick))
 
     # -- the writer thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -185,7 +184,7 @@ class Recorder:
     def _latest_t(self) -> float:
         return max(0, self.collector.latest_tick) * self.sc.dt_s
 
-    def _drain(self) -> None:
+    def _drain(self, *, final: bool = False) -> None:
         """Events, with the tick that was the newest when they were heard (not when they are written)."""
         with self.lock:
             items, self.queue = self.queue, []
@@ -195,12 +194,35 @@ class Recorder:
             self.link_entries_unknown += self.log.log_link_latency(reports)
         dt = self.sc.dt_s
         for first, second, third, heard_at in items:
-            if first == "fault":
+            if first == "alive":
+                self._group_alive(second, *third, heard_at)
+            elif first == "fault":
                 step = max(0, heard_at) + 1  # agents apply a fault from their next tick
                 self.log.scene.links.queue_fault(second, from_tick=step)
                 self.log.text(step * dt, "WARN", f"live fault requested: {fault_text(second)}")
             else:
                 self.log.text(max(0, heard_at) * dt if first is None else first, second, third)
+        group = self._alive_group
+        if group is not None and (final or self.collector.latest_tick > group[0][1]):
+            self._say_alive()
+
+    def _group_alive(self, role: str, who: int, joined: bool, heard_at: int) -> None:
+        key = (joined, heard_at)
+        if self._alive_group is not None and self._alive_group[0] != key:
+            self._say_alive()
+        if self._alive_group is None:
+            self._alive_group = (key, {})
+        self._alive_group[1].setdefault(role, []).append(who)
+
+    def _say_alive(self) -> None:
+        """A line per role for a group of joins or losses: "world joined", "agents 0–999 joined",
+        "agent 4 lost: …"."""
+        (joined, heard_at), by_role = self._alive_group
+        self._alive_group = None
+        for role in sorted(by_role, key=lambda r: r != "world"):
+            name = agents_text(by_role[role]) if role == "agent" else "world"
+            text = f"{name} joined" if joined else f"{name} lost: liveliness token gone (process died or disconnected)"
+            self.log.text(max(0, heard_at) * self.sc.dt_s, "INFO" if joined else "ERROR", text)
 
     def _flush(self, *, final: bool) -> None:
         cpu0 = time.thread_time()
@@ -212,7 +234,7 @@ class Recorder:
     def _write_ready(self, *, final: bool) -> None:
         """The ticks after the last one written that are ready, in order: the aux carried forward runs through
         them, so the first one that is not ready holds back those after it."""
-        self._drain()
+        self._drain(final=final)
         held = self.collector.ticks_after(self._last_written)
         if not len(held.ticks):
             return

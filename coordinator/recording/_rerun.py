@@ -33,8 +33,22 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
+from coordinator.recording._decimate import (
+    CLOUD,
+    DISAGREEMENT_NAMES,
+    IN_DEGREE_NAMES,
+    LINK_COUNT_NAMES,
+    disagreement_quantiles,
+    drawn,
+    great_circles,
+    in_degree_quantiles,
+    link_summary,
+)
 from coordinator.recording._scene import (
+    FAILED,
+    LOSSY,
     MAX_SERIES,
+    UP,
     Estimates,
     Scene,
     TickBatch,
@@ -55,9 +69,11 @@ __all__ = ["APP_ID", "END", "META", "READABLE_SCHEMAS", "RECORDING_SCHEMA", "REW
            "open_stream", "read_chunks", "rerun_version", "spawn_viewer"]
 
 APP_ID = "lieswarm"
-RECORDING_SCHEMA = "lieswarm-recording/2"
-# /1 held the delivered graph as a dense (N, N) uint8 list per tick (`adjacency`); /2 as its edges (`edges`)
-READABLE_SCHEMAS = ("lieswarm-recording/1", RECORDING_SCHEMA)
+RECORDING_SCHEMA = "lieswarm-recording/3"
+# /1 held the delivered graph as a dense (N, N) uint8 list per tick (`adjacency`); /2 as its edges (`edges`,
+# int32); /3 the edges as uint16 up to 65,536 agents, and a large swarm's pictures decimated (`[recording]`)
+READABLE_SCHEMAS = ("lieswarm-recording/1", "lieswarm-recording/2", RECORDING_SCHEMA)
+GRAPH_SUMMARY = "/graph_summary"
 TRUTH, META, END = "/data/truth", "/data/meta", "/data/end"
 VIEW_3D = "swarm: true poses, trails, estimates, links"
 REWRITE_ROWS = 512  # rows per call when rows are written again: a whole run's at once would copy all of them twice
@@ -135,8 +151,11 @@ def blueprint(sc: Scenario, *, ghost: bool = True) -> rrb.Blueprint:
     view3d = rrb.Spatial3DView(name=VIEW_3D, origin="/", contents=contents,
                                overrides=overrides, eye_controls=eye, background=[14, 16, 20],
                                line_grid=rrb.LineGrid3D(visible=True, spacing=1.0, color=[60, 60, 60, 90]))
+    graph = (rrb.GraphView(name="delivered graph (j → k: j heard by k)", origin="/graph") if drawn(sc).graph_view
+             else rrb.TimeSeriesView(name="delivered links: up / lossy / failed, and in-degree", origin=GRAPH_SUMMARY,
+                                     plot_legend=rrb.PlotLegend(corner="RightTop")))
     side = rrb.Vertical(
-        rrb.GraphView(name="delivered graph (j → k: j heard by k)", origin="/graph"),
+        graph,
         rrb.TimeSeriesView(name="coordination errors, log10", origin="/errors",
                            plot_legend=rrb.PlotLegend(corner="RightTop")),
         rrb.Tabs(
@@ -162,9 +181,11 @@ def _list_column(name: str, values: np.ndarray, rows: int) -> rr.ComponentColumn
     return rr.AnyBatchValue.column(name, pa.ListArray.from_arrays(offsets, pa.array(flat)))
 
 
-def _edge_column(edges) -> rr.ComponentColumn:
-    """One int32 list per tick: receiver, sender of each delivered edge in turn."""
-    flat = np.stack([edges.receiver, edges.sender], axis=-1).astype(np.int32).ravel()
+def _edge_column(edges, n_agents: int) -> rr.ComponentColumn:
+    """One list per tick: receiver, sender of each delivered edge in turn; uint16 up to 65,536 agents (a ring of
+    thousands of agents would spend a tenth of the truth's bytes on int32 ids), int32 beyond."""
+    dtype = np.uint16 if n_agents <= 1 << 16 else np.int32
+    flat = np.stack([edges.receiver, edges.sender], axis=-1).astype(dtype).ravel()
     offsets = pa.array((2 * edges.ptr).astype(np.int32))
     return rr.AnyBatchValue.column("edges", pa.ListArray.from_arrays(offsets, pa.array(flat)))
 
@@ -208,21 +229,28 @@ class RunLogger:
     # -- what does not change ---------------------------------------------------------------------------------
     def log_static(self, *, source: str = "run", run_id: str = "") -> None:
         rec, scene, n = self.rec, self.scene, self.n
-        cols = scene.colours
+        shown = scene.drawn
+        cols = scene.colours[shown.full]  # of the agents drawn in full
         alpha = 70 if self.ghost else 255
         rec.log(self._path("/world"), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log(self._path("/world/agents"), rr.Points3D.from_fields(
             colors=rgba(cols, alpha), radii=[0.08 if self.ghost else 0.17],
-            **({} if self.ghost else {"labels": [str(k) for k in range(n)], "show_labels": True})), static=True)
+            **({} if self.ghost else {"labels": [str(k) for k in shown.full.tolist()], "show_labels": True})),
+            static=True)
         rec.log(self._path("/world/trails"), rr.LineStrips3D.from_fields(
             colors=rgba(cols, 60 if self.ghost else 170), radii=[0.012 if self.ghost else 0.02]), static=True)
         if self.ghost:
             return
+        if shown.decimated:  # the others: one point each
+            rec.log("/world/cloud", rr.Points3D.from_fields(colors=[CLOUD], radii=[0.08]), static=True)
         geo = scene.geometry
+        if shown.decimated and scene.G.name == "SO3":  # the sphere the attitudes' x axes point to
+            rec.log("/world/cloud/sphere", rr.LineStrips3D(great_circles(scene.sphere_radius_m),
+                                                           colors=[(120, 120, 140, 70)], radii=[0.01]), static=True)
         if geo.has_frames:
             axis_cols = np.array([[235, 60, 60], [60, 210, 60], [70, 110, 255]][:geo.k_axes], dtype=np.uint8)
-            rec.log("/world/axes", rr.Arrows3D.from_fields(colors=np.tile(axis_cols, (n, 1)), radii=[0.018]),
-                    static=True)
+            rec.log("/world/axes", rr.Arrows3D.from_fields(colors=np.tile(axis_cols, (len(shown.full), 1)),
+                                                           radii=[0.018]), static=True)
         rec.log("/world/estimate", rr.Points3D.from_fields(radii=[0.05]), static=True)
         rec.log("/world/estimate/circles", rr.LineStrips3D.from_fields(radii=[0.008]), static=True)
         rec.log("/world/estimate/axes", rr.LineStrips3D.from_fields(radii=[0.015]), static=True)
@@ -235,10 +263,19 @@ class RunLogger:
                     static=True)
         if self.sc.sensing.mode == "relative":  # what each agent sensed, beside what it heard
             rec.log("/world/sensed", rr.Arrows3D.from_fields(radii=[0.007]), static=True)
-        layout = 100.0 * np.stack([np.sin(2 * np.pi * np.arange(n) / n), -np.cos(2 * np.pi * np.arange(n) / n)], -1)
-        rec.log("/graph", rr.GraphNodes(node_ids=[str(k) for k in range(n)], labels=[str(k) for k in range(n)],
-                                        colors=cols, positions=layout, radii=[9.0], show_labels=True), static=True)
-        rec.log("/graph", rr.GraphEdges.from_fields(graph_type="directed"), static=True)
+        if shown.graph_view:
+            layout = 100.0 * np.stack([np.sin(2 * np.pi * np.arange(n) / n), -np.cos(2 * np.pi * np.arange(n) / n)],
+                                      -1)
+            rec.log("/graph", rr.GraphNodes(node_ids=[str(k) for k in range(n)], labels=[str(k) for k in range(n)],
+                                            colors=scene.colours, positions=layout, radii=[9.0], show_labels=True),
+                    static=True)
+            rec.log("/graph", rr.GraphEdges.from_fields(graph_type="directed"), static=True)
+        else:
+            rec.log(f"{GRAPH_SUMMARY}/links", rr.SeriesLines(
+                names=LINK_COUNT_NAMES, colors=[UP[:3], LOSSY[:3], FAILED[:3]]), static=True)
+            rec.log(f"{GRAPH_SUMMARY}/in_degree", rr.SeriesLines(
+                names=IN_DEGREE_NAMES, colors=[(120, 120, 120), (200, 200, 255), (150, 150, 255), (90, 90, 255)],
+                widths=[1.0, 2.0, 1.5, 1.0]), static=True)
         rec.log("/scenario", rr.TextDocument(self.sc.to_toml(), media_type="text/plain"), static=True)
         rec.log(META, rr.AnyValues(schema=RECORDING_SCHEMA, source=source, run_id=run_id, group=scene.G.name,
                                    law=scene.law.name, n_agents=n, dt_s=float(self.dt), matrix_dim=scene.d,
@@ -246,10 +283,14 @@ class RunLogger:
                                    scenario_toml=self.sc.to_toml()), static=True)
         errs = scene.errors
         rec.log("/errors", rr.SeriesLines(names=errs.labels, widths=errs.widths, colors=errs.colours), static=True)
+        if not shown.per_agent_series:
+            rec.log("/errors/per_agent", rr.SeriesLines(
+                names=DISAGREEMENT_NAMES, colors=[(160, 230, 160), (90, 200, 90), (40, 140, 40)],
+                widths=[2.0, 1.5, 1.0]), static=True)
         rec.log("/links/delivery", rr.SeriesLines(names=scene.delivery.names), static=True)
         rec.log("/links/to_recorder_ms", rr.SeriesLines(
-            names=scene.latency.names, colors=cols if n <= MAX_SERIES else None), static=True)
-        if len(self.links) <= MAX_SERIES:
+            names=scene.latency.names, colors=scene.colours if scene.latency.per_agent else None), static=True)
+        if len(self.links) <= MAX_SERIES:  # links, not agents: `series_max_agents` does not apply
             for j, k in self.links:
                 rec.log(f"/links/latency_ms/{j}-{k}", rr.SeriesLines(names=f"{j}→{k}", colors=cols[j]), static=True)
         else:
@@ -267,12 +308,19 @@ class RunLogger:
         if revision:  # a rewrite of late ticks' truth: their pictures were drawn already
             self._log_data(b, revision=revision)
             return
-        P = self.scene.geometry.positions(b.g)
-        self._log_world(b, P)
-        if self.ghost:
+        shown = self.scene.drawn
+        g_full = shown.columns(b.g, shown.full)  # the agents drawn in full
+        P = self.scene.geometry.positions(g_full)
+        self._log_world(b.ticks, g_full, P)
+        if self.ghost:  # the reference beside the agents drawn in full; the cloud is the run's alone
             return
+        full = b if not shown.decimated else b.agents(shown.full)
+        if shown.decimated:
+            self._send("/world/cloud", b.ticks,
+                       rr.Points3D.columns(positions=self.scene.cloud_points(b.g[:, shown.rest]).reshape(-1, 3))
+                       .partition([len(shown.rest)] * len(b)))
         self._log_data(b, revision=revision)
-        self._log_estimates(b, P)
+        self._log_estimates(full, P)
         if self.scene.offsets is not None:
             self._log_target(b, P)
         self._log_links(b, P)
@@ -283,17 +331,18 @@ class RunLogger:
         for t_s, level, text in self.scene.scripted_due(int(b.ticks[-1])):
             self.text(t_s, level, text)
 
-    def _log_world(self, b: TickBatch, P: np.ndarray) -> None:
-        B, n = len(b), self.n
-        self._send("/world/agents", b.ticks, rr.Points3D.columns(positions=P.reshape(-1, 3)).partition([n] * B))
-        segs = self.scene.trails.segments(b.g)
-        self._send("/world/trails", b.ticks, rr.LineStrips3D.columns(strips=segs).partition([n] * B))
+    def _log_world(self, ticks: np.ndarray, g: np.ndarray, P: np.ndarray) -> None:
+        """The agents drawn in full: g (B, K, d, d) and P (B, K, 3) are theirs."""
+        B, n = len(ticks), P.shape[1]
+        self._send("/world/agents", ticks, rr.Points3D.columns(positions=P.reshape(-1, 3)).partition([n] * B))
+        segs = self.scene.trails.segments(g)
+        self._send("/world/trails", ticks, rr.LineStrips3D.columns(strips=segs).partition([n] * B))
         if self.ghost:
             return
-        axes = self.scene.geometry.body_axes(b.g, P)
+        axes = self.scene.geometry.body_axes(g, P)
         if axes is not None:
             vec, org = axes
-            self._send("/world/axes", b.ticks, rr.Arrows3D.columns(vectors=vec, origins=org).partition(
+            self._send("/world/axes", ticks, rr.Arrows3D.columns(vectors=vec, origins=org).partition(
                 [n * self.scene.geometry.k_axes] * B))
 
     def _log_data(self, b: TickBatch, *, revision: int) -> None:
@@ -303,7 +352,7 @@ class RunLogger:
             _list_column("xi", np.asarray(b.xi, dtype=np.float64), B),
             _list_column("aux", np.asarray(b.aux, dtype=np.float64), B),
             _list_column("alive", np.asarray(b.alive, dtype=np.uint8), B),
-            _edge_column(b.edges),
+            _edge_column(b.edges, self.n),
             _list_column("revision", np.full(B, revision, dtype=np.int64), B),
         ]
         self.rec.send_columns(TRUTH, indexes=self._batch_times, columns=cols)
@@ -311,7 +360,8 @@ class RunLogger:
     def _log_estimates(self, b: TickBatch, P: np.ndarray) -> None:
         scene = self.scene
         est: Estimates = estimates(scene.G, scene.law, b, P, circle_every=scene.circle_every)
-        cols = np.broadcast_to(rgba(scene.colours, 230), (len(b), self.n, 4))
+        shown = scene.colours[scene.drawn.full]
+        cols = np.broadcast_to(rgba(shown, 230), (len(b), len(shown), 4))
         if est.axes is not None:
             lengths = est.axes_ok.sum(axis=1).tolist()
             if sum(lengths):
@@ -323,16 +373,17 @@ class RunLogger:
                 self._send("/world/estimate", b.ticks, [*rr.Points3D.columns(
                     positions=est.points[est.points_ok], colors=cols[est.points_ok]).partition(lengths)])
         if est.circles is not None and est.circles_ok.any():
-            ring_cols = np.broadcast_to(rgba(scene.colours, 110), (*est.circles_ok.shape, 4))[est.circles_ok]
+            ring_cols = np.broadcast_to(rgba(shown, 110), (*est.circles_ok.shape, 4))[est.circles_ok]
             self._send("/world/estimate/circles", b.ticks[est.circle_rows], [*rr.LineStrips3D.columns(
                 strips=est.circles, colors=ring_cols).partition(est.circles_ok.sum(axis=1).tolist())])
 
     def _log_target(self, b: TickBatch, P: np.ndarray) -> None:
         scene = self.scene
-        tg = formation_target(scene.geometry, scene.offsets, b, P)
+        ids = scene.drawn.full if scene.drawn.decimated else None
+        tg = formation_target(scene.geometry, scene.offsets, b, P, ids)
         if not tg.ok.any():
             return
-        ticks, R, n = b.ticks[tg.ok], int(tg.ok.sum()), self.n
+        ticks, R, n = b.ticks[tg.ok], int(tg.ok.sum()), P.shape[1]
         self._send("/world/target", ticks, rr.Points3D.columns(positions=tg.points.reshape(-1, 3)).partition([n] * R))
         if tg.lines is not None:
             self._send("/world/target/lines", ticks, rr.LineStrips3D.columns(
@@ -349,14 +400,21 @@ class RunLogger:
         if ratios is not None:
             self._send("/links/delivery", b.ticks, [*rr.Scalars.columns(scalars=ratios.ravel()).partition(
                 [ratios.shape[1]] * len(b))])
-        arrows = scene.links.arrows(P, up, lossy, failed)
+        if scene.drawn.decimated:  # the arrows join agents drawn in full: P at every agent, zero at the others
+            P_all = np.zeros((len(b), self.n, 3))
+            P_all[:, scene.drawn.full] = P
+            P = P_all
+        arrows = scene.links.arrows(P, up, lossy, failed, scene.links_drawn)
         if arrows is not None:
             self._send("/world/links", b.ticks, [*rr.Arrows3D.columns(
                 vectors=arrows.vectors, origins=arrows.origins, colors=arrows.colours).partition(arrows.lengths)])
-        sensed = None if b.sensed is None else sensed_arrows(P, b.sensed, scene.links)
+        sensed = None if b.sensed is None or scene.drawn.decimated else sensed_arrows(P, b.sensed, scene.links)
         if sensed is not None:
             self._send("/world/sensed", b.ticks, [*rr.Arrows3D.columns(
                 vectors=sensed.vectors, origins=sensed.origins, colors=sensed.colours).partition(sensed.lengths)])
+        if not scene.drawn.graph_view:
+            self._log_link_summary(b, up, lossy, failed)
+            return
         # the graph view: delivered edges j → k, written only when the set changes
         rows, pairs, lengths = scene.graph.edges(up)
         if rows:
@@ -371,9 +429,27 @@ class RunLogger:
             self._send("/graph", b.ticks[rows], [*rr.GraphNodes.columns(
                 node_ids=[str(k) for _ in rows for k in range(n)], colors=colours).partition([n] * len(rows))])
 
+    def _log_link_summary(self, b: TickBatch, up, lossy, failed) -> None:
+        s = link_summary(up, lossy, failed, b.edges, b.alive)
+        self._send(f"{GRAPH_SUMMARY}/links", b.ticks, [*rr.Scalars.columns(scalars=s.counts.ravel()).partition(
+            [3] * len(b))])
+        self._log_in_degree(b.ticks, s.in_degree)
+
+    def _log_in_degree(self, ticks: np.ndarray, q: np.ndarray) -> None:
+        keep = np.isfinite(q).all(axis=1)
+        if keep.any():
+            self._send(f"{GRAPH_SUMMARY}/in_degree", ticks[keep], [*rr.Scalars.columns(
+                scalars=q[keep].ravel()).partition([q.shape[1]] * int(keep.sum()))])
+
     def relog_graph(self, b: TickBatch, rows: list[int]) -> None:
         """Write the graph view's edges again at these rows of `b` (and the row after each, which the change-only
-        writing would otherwise leave showing the replaced value)."""
+        writing would otherwise leave showing the replaced value); without a graph view, the delivered in-degree
+        of these rows (the link-state counts stay as drawn live)."""
+        if not self.scene.drawn.graph_view:
+            for s in range(0, len(rows), REWRITE_ROWS):
+                sub = b.rows(np.asarray(rows[s:s + REWRITE_ROWS]))
+                self._log_in_degree(sub.ticks, in_degree_quantiles(sub.edges, sub.alive))
+            return
         every = sorted({r for i in rows for r in (i, i + 1) if r < len(b)})
         for s in range(0, len(every), REWRITE_ROWS):  # the edge lists are Python objects: a bounded piece at a time
             at = every[s:s + REWRITE_ROWS]
@@ -410,6 +486,14 @@ class RunLogger:
             return
         ticks, lg = rows
         self._send("/errors", ticks, [*rr.Scalars.columns(scalars=lg.ravel()).partition([lg.shape[1]] * len(ticks))])
+        if not self.scene.drawn.per_agent_series:  # every tick: O(N), unlike the errors' pairs
+            scene = self.scene
+            q = disagreement_quantiles(scene.G, scene.law, b.aux, b.alive,
+                                       length_scale_m=scene.sc.convergence.length_scale_m)
+            keep = np.isfinite(q).all(axis=1)
+            if keep.any():
+                self._send("/errors/per_agent", b.ticks[keep], [*rr.Scalars.columns(
+                    scalars=q[keep].ravel()).partition([q.shape[1]] * int(keep.sum()))])
 
     def _log_connectivity(self, b: TickBatch) -> None:
         conn = self.scene.connectivity

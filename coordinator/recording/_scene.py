@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coordinator.recording._decimate import Drawn, drawn
+from coordinator.recording._decimate import attitude_sphere_points as _sphere
 from swarm import metrics as M
 from swarm.report import error_series
 from swarm.scenario import Scenario
@@ -108,6 +110,11 @@ class TickBatch:
                          self.edges.take(keep), None if self.latency_ms is None else self.latency_ms[keep],
                          None if self.sensed is None else self.sensed[keep])
 
+    def agents(self, ids: np.ndarray) -> TickBatch:
+        """The agents `ids` of every tick, without the edges (a subset has none of its own: empty)."""
+        return TickBatch(self.ticks, self.g[:, ids], self.xi[:, ids], self.aux[:, ids], self.alive[:, ids],
+                         DeliveredEdges.empty(len(self), len(ids)))
+
     @classmethod
     def of(cls, traj: Trajectory, sl: slice = slice(None)) -> TickBatch:
         ticks = steps(np.asarray(traj.t[sl], dtype=float), traj.dt_s)
@@ -138,8 +145,8 @@ def so3_ring_radius(n: int) -> float:
 def scene_extent_m(sc: Scenario) -> float:
     """A generous half-width of where the swarm goes, for the initial camera (the viewer can be zoomed)."""
     G = sc.lie_group()
-    if G.name == "SO3":
-        return so3_ring_radius(sc.n_agents) + 1.5
+    if G.name == "SO3":  # the ring of the agents drawn in full (the attitude sphere of the others sits inside it)
+        return so3_ring_radius(len(drawn(sc).full)) + 1.5
     s = sc.init.position_scale
     if sc.init.poses is not None:
         p = np.asarray(sc.init.poses, dtype=float)[:, :-1, -1]
@@ -277,7 +284,10 @@ class FormationTarget:
     axes: tuple[np.ndarray, np.ndarray] | None  # (vectors, origins) of the slots' body axes, R·N·k rows each
 
 
-def formation_target(geometry: Geometry, offsets: np.ndarray, b: TickBatch, P: np.ndarray) -> FormationTarget:
+def formation_target(geometry: Geometry, offsets: np.ndarray, b: TickBatch, P: np.ndarray,
+                     ids: np.ndarray | None = None) -> FormationTarget:
+    """The slots of the agents `ids` (all of them by default; P and `geometry` are theirs), placed on the frame of
+    the lowest-numbered live agent of the whole swarm."""
     G = geometry.G
     alive = np.asarray(b.alive, dtype=bool)
     ok = alive.any(axis=1)
@@ -285,7 +295,7 @@ def formation_target(geometry: Geometry, offsets: np.ndarray, b: TickBatch, P: n
     a = np.argmax(alive[rows], axis=1)  # the first live agent of each row
     h = np.asarray(offsets, dtype=float)
     x_a = np.asarray(b.g, dtype=float)[rows, a] @ G.inverse(h[a])  # (R, d, d)
-    target = x_a[:, None] @ h[None]  # (R, N, d, d)
+    target = x_a[:, None] @ (h if ids is None else h[ids])[None]  # (R, K, d, d)
     slots = geometry.positions(target)
     lines = None if G.name == "SO3" else np.stack([P[rows], slots], axis=-2)
     return FormationTarget(ok=ok, points=slots, lines=lines, axes=geometry.body_axes(target, slots))
@@ -390,11 +400,14 @@ class LinkStates:
         at = int(self.positions(j, k))
         return at if at >= 0 else None
 
-    def arrows(self, P: np.ndarray, up: np.ndarray, lossy: np.ndarray, failed: np.ndarray) -> LinkArrows | None:
+    def arrows(self, P: np.ndarray, up: np.ndarray, lossy: np.ndarray, failed: np.ndarray,
+               drawn: np.ndarray | None = None) -> LinkArrows | None:
         """The arrows j → k between the agents' markers, coloured by state (up ones only up to `MAX_UP_ARROWS`
-        links); None when there is none to draw."""
+        links; only the links `drawn` (E,) when given); None when there is none to draw."""
         draw_up = up if len(self.links) <= MAX_UP_ARROWS else np.zeros_like(up)
         state = np.where(failed, 3, np.where(lossy, 2, np.where(draw_up, 1, 0))).astype(np.uint8)
+        if drawn is not None:
+            state[:, ~drawn] = 0
         bi, ei = np.nonzero(state)
         if not len(bi):
             return None
@@ -504,19 +517,19 @@ class DeliveryRatio:
 
 
 class HeldLatency:
-    """Each sender's state latency to the coordinator, a gap holding the value before it; above `MAX_SERIES`
-    agents, their mean and maximum."""
+    """Each sender's state latency to the coordinator, a gap holding the value before it; above `max_series`
+    agents (the scenario's `recording.series_max_agents`), their mean and maximum."""
 
-    def __init__(self, n: int) -> None:
-        self.n = n
+    def __init__(self, n: int, *, max_series: int = MAX_SERIES) -> None:
+        self.n, self.per_agent = n, n <= max_series
         self._last = np.full(n, np.nan)
-        self.names = [f"agent {k}" for k in range(n)] if n <= MAX_SERIES else ["mean", "max"]
+        self.names = [f"agent {k}" for k in range(n)] if self.per_agent else ["mean", "max"]
 
     def update(self, latency_ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows to draw, (rows, S) values): before the first state of every agent there is no line to draw."""
         lat = hold_last(np.asarray(latency_ms, dtype=float), self._last)
         self._last = lat[-1]
-        if self.n > MAX_SERIES:
+        if not self.per_agent:
             with np.errstate(all="ignore"):
                 lat = np.stack([np.nanmean(lat, axis=1), np.nanmax(lat, axis=1)], axis=1)
         keep = np.isfinite(lat).all(axis=1)
@@ -769,19 +782,33 @@ class Scene:
         self.n, self.dt = sc.n_agents, sc.dt_s
         self.d, self.n_alg, self.m = self.G.matrix_dim, self.G.dim, self.law.aux_dim
         self.colours = agent_colours(self.n)
-        self.geometry = Geometry(self.G, self.n)
+        self.drawn: Drawn = drawn(sc)
+        self.geometry = Geometry(self.G, len(self.drawn.full))  # of the agents drawn in full
         self.trails = Trails(self.geometry)
+        # the cloud of the others: their positions, or on SO(3) their attitudes on a sphere inside the ring
+        self.sphere_radius_m = 0.5 * so3_ring_radius(len(self.drawn.full))
+        self._cloud_geometry = Geometry(self.G, len(self.drawn.rest))
         self.circle_every = max(1, steps(CIRCLE_EVERY_S, self.dt))
         if ghost:
             return
         self.offsets = sc.formation_offsets()  # the formation's shape, drawn faint on the swarm (None: no formation)
         self.links = LinkStates(sc)
+        full = np.zeros(self.n, dtype=bool)
+        full[self.drawn.full] = True
+        # the 3D arrows: between agents drawn in full (all links when every agent is)
+        self.links_drawn = None if not self.drawn.decimated else full[self.links.link_j] & full[self.links.link_k]
         self.graph = GraphChanges(self.links, self.colours)
         self.delivery = DeliveryRatio(self.links, self.dt)
-        self.latency = HeldLatency(self.n)
+        self.latency = HeldLatency(self.n, max_series=sc.recording_spec.series_max_agents)
         self.connectivity = Connectivity(sc)
         self.errors = ErrorPlot(sc)
         self._scripted = scripted_texts(sc)
+
+    def cloud_points(self, g: np.ndarray) -> np.ndarray:
+        """(B, R, 3) where the agents not drawn in full are drawn, from their poses (B, R, d, d)."""
+        if self.G.name == "SO3":
+            return _sphere(self.G.rotation(g), self.sphere_radius_m)
+        return self._cloud_geometry.positions(g)
 
     def scripted_due(self, last_tick: int) -> list[tuple[float, str, str]]:
         """(t_s, level, text) of the scripted events up to `last_tick` not said yet."""
