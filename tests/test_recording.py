@@ -491,6 +491,53 @@ def test_reference_rrd_round_trips(tmp_path):
     assert S.swarm(tmp_path, "check", str(tmp_path / "ref")).returncode == 0
 
 
+def test_a_decimated_recording_draws_the_chosen_agents_a_cloud_and_summaries_and_checks_exactly(tmp_path):
+    """[recording] thresholds set low on 4 agents: agents 0 and 2 drawn in full, 1 and 3 as the cloud, the link
+    summary instead of the graph view, per-agent disagreement quantiles; the truth and `swarm check` as ever."""
+    import rerun as rr
+
+    from coordinator.recording import RECORDING_SCHEMA, read_recording
+    from swarm.scenario import RecordingSpec
+    from swarm.trajectory import Trajectory
+
+    sc = msgspec.structs.replace(_sc(), recording=RecordingSpec(agents_in_full=[2, 0], graph_view_max_agents=3,
+                                                                series_max_agents=3))
+    ref = tmp_path / "ref"
+    proc = S.swarm(tmp_path, "reference", str(R.write(sc, tmp_path)), "--out", str(ref), "--rrd")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    path = ref / "recording.rrd"
+    rec, tr = read_recording(path), Trajectory.load(ref / "trajectory.npz")
+    assert rec.meta["schema"] == RECORDING_SCHEMA and rec.scenario == sc
+    for name in ("t", "g", "xi", "aux", "adjacency", "alive"):
+        np.testing.assert_array_equal(getattr(rec.traj, name), getattr(tr, name), err_msg=name)
+    check = S.swarm(tmp_path, "check", str(path))
+    assert check.returncode == 0 and "verdict: COORDINATED and UNIFORMLY CONNECTED" in check.stdout, check.stdout
+    T = len(tr.t)
+    assert _static(path, "/world/agents", "Points3D:labels") == ["0", "2"]
+    ticks, agents = _rows(path, "/world/agents", "Points3D:positions")
+    assert len(ticks) == T and all(len(r) == 2 for r in agents)
+    np.testing.assert_allclose(np.asarray(agents[-1])[:, :2], tr.g[-1, [0, 2], :2, 2], atol=1e-5)  # float32
+    ticks, cloud = _rows(path, "/world/cloud", "Points3D:positions")
+    assert len(ticks) == T and all(len(r) == 2 for r in cloud)
+    np.testing.assert_allclose(np.asarray(cloud[-1])[:, :2], tr.g[-1, [1, 3], :2, 2], atol=1e-5)
+    entities = {c.entity_path for c in R.rrd_chunks(path)}
+    assert "/graph" not in entities
+    names = _static(path, "/graph_summary/links", "SeriesLines:names")
+    _, counts = _rows(path, "/graph_summary/links", "Scalars:scalars")
+    assert names[0].startswith("links up") and len(counts) == T
+    assert np.asarray(counts)[:, 0].max() == 8  # the 4-ring's 8 links, all delivered at some tick
+    _, degree = _rows(path, "/graph_summary/in_degree", "Scalars:scalars")
+    assert len(degree) == T and np.asarray(degree)[-1].tolist() == [2.0, 2.0, 2.0, 2.0]  # min, p50, p90, max
+    _, q = _rows(path, "/errors/per_agent", "Scalars:scalars")
+    q = np.asarray(q)
+    assert q.shape == (T, 3) and q[-1, 2] < q[0, 2]  # the largest disagreement falls
+    (bp,) = rr.chunk.RrdReader(path).blueprints()
+    origins = {c.to_record_batch().column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+               for c in rr.chunk.RrdReader(path).stream(store=bp)
+               if "ViewBlueprint:space_origin" in c.to_record_batch().schema.names}
+    assert "/graph_summary" in origins and "/graph" not in origins
+
+
 def _vulkan_missing() -> str:
     if ctypes.util.find_library("vulkan") is None:
         return "libvulkan1 is not installed (apt-get install -y mesa-vulkan-drivers libvulkan1)"

@@ -269,3 +269,93 @@ def test_a_formation_recording_draws_its_target_shape(tmp_path):
         over_time = {c.entity_path for c in R.rrd_chunks(path) if not c.is_static and c.num_rows}
         targets = {e for e in over_time if e.startswith("/world/target")}
         assert targets == ({"/world/target", "/world/target/lines", "/world/target/axes"} if want else set()), name
+
+
+# -- a large swarm's decimated pictures --------------------------------------------------------------------------
+def test_row_quantiles_equal_numpys_over_the_finite_entries():
+    from coordinator.recording._decimate import row_quantiles
+
+    rng = np.random.default_rng(SEED)
+    x = rng.normal(size=(40, 23))
+    x[rng.random(x.shape) < 0.3] = np.nan
+    x[5] = np.nan
+    qs = [0.0, 0.5, 0.9, 1.0]
+    got = row_quantiles(x, qs)
+    assert np.isnan(got[5]).all()
+    keep = np.arange(40) != 5
+    want = np.stack([np.quantile(r[np.isfinite(r)], qs) for r in x[keep]])
+    np.testing.assert_allclose(got[keep], want, rtol=0, atol=1e-12)
+
+
+def test_the_agents_drawn_in_full_and_the_views_follow_the_recording_options():
+    from coordinator.recording._decimate import drawn
+    from swarm.scenario import RecordingSpec
+
+    small = R.scenario("tc-biinvariant-so3-ring", seed=SEED)  # 6 agents, the defaults: everything as ever
+    d = drawn(small)
+    assert d.full.tolist() == list(range(6)) and not d.decimated and d.graph_view and d.per_agent_series
+    big = msgspec.structs.replace(small, n_agents=1000)
+    d = drawn(big)
+    assert len(d.full) == 32 and len(d.rest) == 968 and not d.graph_view and not d.per_agent_series
+    assert np.array_equal(np.sort(np.r_[d.full, d.rest]), np.arange(1000))
+    chosen = msgspec.structs.replace(small, recording=RecordingSpec(agents_in_full=[4, 1], graph_view_max_agents=6,
+                                                                    series_max_agents=5))
+    d = drawn(chosen)
+    assert d.full.tolist() == [1, 4] and d.rest.tolist() == [0, 2, 3, 5] and d.graph_view and not d.per_agent_series
+
+
+def test_link_summary_counts_the_states_and_the_in_degree_of_the_live_agents():
+    from coordinator.recording._decimate import link_summary
+
+    # 4 agents, 2 ticks: tick 0 edges 1→0, 2→0, 3→0 (receiver 0 hears three), tick 1 only 0→1, and agent 3 dead
+    edges = DeliveredEdges.from_coo(np.array([0, 0, 0, 0, 1, 1]), np.array([0, 0, 0, 1, 1, 1]),
+                                    np.array([1, 2, 3, 1, 0, 1]), n_samples=2, n_agents=4)  # (1, 1): a self-loop
+    alive = np.array([[1, 1, 1, 1], [1, 1, 1, 0]], dtype=bool)
+    up = np.array([[1, 1, 1, 0], [1, 0, 0, 0]], dtype=bool)
+    lossy = np.array([[0, 0, 0, 1], [0, 1, 0, 0]], dtype=bool)
+    failed = np.array([[0, 0, 0, 0], [0, 0, 1, 1]], dtype=bool)
+    s = link_summary(up, lossy, failed, edges, alive)
+    np.testing.assert_array_equal(s.counts, [[3, 1, 0], [1, 1, 2]])
+    # in-degrees: tick 0 (3, 0, 0, 0) over all four; tick 1 (0, 1, 0) over the three alive, the self-loop left out
+    np.testing.assert_allclose(s.in_degree[0], [0, 0, np.quantile([3, 0, 0, 0], 0.9), 3])
+    np.testing.assert_allclose(s.in_degree[1], [0, 0, np.quantile([0, 1, 0], 0.9), 1])
+
+
+def test_per_agent_disagreement_falls_as_a_large_swarm_coordinates_and_skips_the_dead():
+    from coordinator.recording._decimate import disagreement_quantiles
+    from sim_world import run_reference
+
+    sc = msgspec.structs.replace(R.scenario("tc-biinvariant-so3-ring", n_agents=60, duration_s=6.0, seed=SEED),
+                                 graph=msgspec.structs.replace(R.scenario("tc-biinvariant-so3-ring").graph,
+                                                               kind="complete"))
+    tr = run_reference(sc)
+    G, law = sc.lie_group(), sc.build_law()
+    alive = np.ones(tr.aux.shape[:2], dtype=bool)
+    q = disagreement_quantiles(G, law, tr.aux, alive, length_scale_m=1.0)
+    assert q.shape == (len(tr.t), 3) and np.isfinite(q).all()
+    assert np.all(q[:, 0] <= q[:, 1] + 1e-12) and np.all(q[:, 1] <= q[:, 2] + 1e-12)  # p50 ≤ p90 ≤ max
+    assert q[-1, 2] < q[0, 2] - 2.0  # the largest disagreement falls a hundredfold
+    aux = tr.aux.copy()
+    aux[:, 7] = 1e6  # agent 7 far off, but dead: not counted
+    alive[:, 7] = False
+    np.testing.assert_allclose(disagreement_quantiles(G, law, aux, alive, length_scale_m=1.0)[:, 2],
+                               disagreement_quantiles(G, law, np.delete(tr.aux, 7, axis=1),
+                                                      np.delete(alive, 7, axis=1), length_scale_m=1.0)[:, 2])
+
+
+def test_the_cloud_of_so3_attitudes_sits_on_the_sphere_and_the_rest_at_their_positions():
+    from coordinator.recording._scene import Scene, so3_ring_radius
+    from sim_world import run_reference
+
+    so3 = msgspec.structs.replace(R.scenario("tc-biinvariant-so3-ring", duration_s=0.2, seed=SEED), n_agents=100)
+    scene = Scene(so3)
+    b = TickBatch.of(run_reference(so3))
+    pts = scene.cloud_points(b.g[:, scene.drawn.rest])
+    assert pts.shape == (len(b), 68, 3)
+    np.testing.assert_allclose(np.linalg.norm(pts, axis=-1), scene.sphere_radius_m)
+    assert scene.sphere_radius_m < so3_ring_radius(32)  # inside the ring of the agents drawn in full
+    assert scene.geometry.positions(b.g[:, scene.drawn.full]).shape == (len(b), 32, 3)
+    se3 = msgspec.structs.replace(R.scenario("se3-steering-linear-switch", duration_s=0.2, seed=SEED), n_agents=40)
+    scene = Scene(se3)
+    b = TickBatch.of(run_reference(se3))
+    np.testing.assert_allclose(scene.cloud_points(b.g[:, scene.drawn.rest]), b.g[:, scene.drawn.rest][..., :3, 3])

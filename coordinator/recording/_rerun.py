@@ -292,7 +292,8 @@ class RunLogger:
             names=scene.latency.names, colors=scene.colours if scene.latency.per_agent else None), static=True)
         if len(self.links) <= MAX_SERIES:  # links, not agents: `series_max_agents` does not apply
             for j, k in self.links:
-                rec.log(f"/links/latency_ms/{j}-{k}", rr.SeriesLines(names=f"{j}→{k}", colors=cols[j]), static=True)
+                rec.log(f"/links/latency_ms/{j}-{k}", rr.SeriesLines(names=f"{j}→{k}", colors=scene.colours[j]),
+                        static=True)
         else:
             rec.log("/links/latency_ms", rr.SeriesLines(names=["mean over links", "max over links"]), static=True)
         rec.log("/connectivity/window_rooted", rr.SeriesLines(
