@@ -623,7 +623,10 @@ class Connectivity:
 
     def _window_roots(self, keys: list[np.ndarray], dead: np.ndarray) -> np.ndarray:
         """Roots of the union of these ticks' links (δ = one tick), the last window's answer when it is the same."""
-        union = np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
+        if keys and all(np.array_equal(k, keys[0]) for k in keys[1:]):  # a graph that held: its own union
+            union = keys[0]  # (a tick's keys are sorted and distinct: the edges' order)
+        else:
+            union = np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
         tag = (union.tobytes(), np.packbits(dead).tobytes())
         if self._last is not None and self._last[:2] == tag:
             return self._last[2]
