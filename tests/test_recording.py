@@ -524,7 +524,7 @@ def test_a_decimated_recording_draws_the_chosen_agents_a_cloud_and_summaries_and
     assert "/graph" not in entities
     names = _static(path, "/graph_summary/links", "SeriesLines:names")
     _, counts = _rows(path, "/graph_summary/links", "Scalars:scalars")
-    assert names[0].startswith("links up") and len(counts) == T
+    assert names == ["up (delivered)", "lossy", "failed"] and len(counts) == T
     assert np.asarray(counts)[:, 0].max() == 8  # the 4-ring's 8 links, all delivered at some tick
     _, degree = _rows(path, "/graph_summary/in_degree", "Scalars:scalars")
     assert len(degree) == T and np.asarray(degree)[-1].tolist() == [2.0, 2.0, 2.0, 2.0]  # min, p50, p90, max
@@ -535,7 +535,7 @@ def test_a_decimated_recording_draws_the_chosen_agents_a_cloud_and_summaries_and
     origins = {c.to_record_batch().column("ViewBlueprint:space_origin").to_pylist()[-1][0]
                for c in rr.chunk.RrdReader(path).stream(store=bp)
                if "ViewBlueprint:space_origin" in c.to_record_batch().schema.names}
-    assert "/graph_summary" in origins and "/graph" not in origins
+    assert {"/graph_summary/links", "/graph_summary/in_degree"} <= origins and "/graph" not in origins
 
 
 def _vulkan_missing() -> str:

@@ -343,19 +343,27 @@ def test_per_agent_disagreement_falls_as_a_large_swarm_coordinates_and_skips_the
                                                       np.delete(alive, 7, axis=1), length_scale_m=1.0)[:, 2])
 
 
-def test_the_cloud_of_so3_attitudes_sits_on_the_sphere_and_the_rest_at_their_positions():
+def test_the_cloud_of_so3_rotation_axes_sits_on_the_sphere_and_the_rest_at_their_positions():
     from coordinator.recording._scene import Scene, so3_ring_radius
     from sim_world import run_reference
 
     so3 = msgspec.structs.replace(R.scenario("tc-biinvariant-so3-ring", duration_s=0.2, seed=SEED), n_agents=100)
     scene = Scene(so3)
     b = TickBatch.of(run_reference(so3))
-    pts = scene.cloud_points(b.g[:, scene.drawn.rest])
-    assert pts.shape == (len(b), 68, 3)
+    rest = scene.drawn.rest
+    pts, ok = scene.cloud_points(b.g[:, rest], b.xi[:, rest])
+    assert pts.shape == (len(b), 68, 3) and ok.all()
     np.testing.assert_allclose(np.linalg.norm(pts, axis=-1), scene.sphere_radius_m)
+    w = np.einsum("tkij,tkj->tki", b.g[:, rest], b.xi[:, rest])  # the world-frame angular velocity: its axis
+    np.testing.assert_allclose(np.cross(pts, w), 0.0, atol=1e-9)
+    assert (np.einsum("tki,tki->tk", pts, w) > 0).all()
+    _, ok = scene.cloud_points(b.g[:1, rest], np.zeros((1, 68, 3)))
+    assert not ok.any()  # no rotation, no axis: not drawn
     assert scene.sphere_radius_m < so3_ring_radius(32)  # inside the ring of the agents drawn in full
     assert scene.geometry.positions(b.g[:, scene.drawn.full]).shape == (len(b), 32, 3)
     se3 = msgspec.structs.replace(R.scenario("se3-steering-linear-switch", duration_s=0.2, seed=SEED), n_agents=40)
     scene = Scene(se3)
     b = TickBatch.of(run_reference(se3))
-    np.testing.assert_allclose(scene.cloud_points(b.g[:, scene.drawn.rest]), b.g[:, scene.drawn.rest][..., :3, 3])
+    pts, ok = scene.cloud_points(b.g[:, scene.drawn.rest], b.xi[:, scene.drawn.rest])
+    np.testing.assert_allclose(pts, b.g[:, scene.drawn.rest][..., :3, 3])
+    assert ok.all()

@@ -17,13 +17,25 @@ from swarm import metrics as M
 from swarm.scenario import Scenario
 from swarm.trajectory import DeliveredEdges
 
-__all__ = ["CLOUD", "DISAGREEMENT_NAMES", "IN_DEGREE_NAMES", "LINK_COUNT_NAMES", "Drawn", "LinkSummary",
-           "attitude_sphere_points", "disagreement_quantiles", "drawn", "great_circles", "in_degree",
-           "in_degree_quantiles",
-           "link_summary", "row_quantiles"]
+__all__ = [
+    "CLOUD",
+    "DISAGREEMENT_NAMES",
+    "IN_DEGREE_NAMES",
+    "LINK_COUNT_NAMES",
+    "Drawn",
+    "LinkSummary",
+    "disagreement_quantiles",
+    "drawn",
+    "great_circles",
+    "in_degree",
+    "in_degree_quantiles",
+    "link_summary",
+    "rotation_axis_points",
+    "row_quantiles",
+]
 
 CLOUD = (175, 195, 225, 170)  # the agents not drawn in full: one colour, a point each
-LINK_COUNT_NAMES = ["links up (delivered)", "links lossy", "links failed"]
+LINK_COUNT_NAMES = ["up (delivered)", "lossy", "failed"]
 IN_DEGREE_NAMES = ["in-degree min", "in-degree p50", "in-degree p90", "in-degree max"]
 DISAGREEMENT_QUANTILES = (0.5, 0.9, 1.0)
 DISAGREEMENT_NAMES = ["per-agent disagreement p50", "per-agent disagreement p90", "per-agent disagreement max"]
@@ -58,10 +70,14 @@ def drawn(sc: Scenario) -> Drawn:
                  per_agent_series=n <= spec.series_max_agents)
 
 
-def attitude_sphere_points(R: np.ndarray, radius_m: float) -> np.ndarray:
-    """SO(3) attitudes (..., 3, 3) → the tips of their body x axes on a sphere of this radius about the origin:
-    agreeing attitudes are one spot on it."""
-    return radius_m * np.asarray(R, dtype=float)[..., :, 0]
+def rotation_axis_points(R: np.ndarray, omega: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """SO(3) attitudes (..., 3, 3) and body angular velocities ω (..., 3) → (points (..., 3), ok (...)): each
+    agent's rotation axis in the world frame, R ω / ‖R ω‖, as a point on a sphere of this radius about the origin;
+    a swarm rotating about one common axis (E_RIC → 0) is one spot on it. `ok`: a finite, non-zero rotation."""
+    w = np.einsum("...ij,...j->...i", np.asarray(R, dtype=float), np.asarray(omega, dtype=float))
+    norm = np.linalg.norm(w, axis=-1)
+    ok = np.isfinite(norm) & (norm > 1e-9)
+    return radius_m * w / np.where(ok, norm, 1.0)[..., None], ok
 
 
 def great_circles(radius_m: float, *, k: int = 64) -> np.ndarray:

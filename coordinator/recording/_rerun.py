@@ -152,8 +152,11 @@ def blueprint(sc: Scenario, *, ghost: bool = True) -> rrb.Blueprint:
                                overrides=overrides, eye_controls=eye, background=[14, 16, 20],
                                line_grid=rrb.LineGrid3D(visible=True, spacing=1.0, color=[60, 60, 60, 90]))
     graph = (rrb.GraphView(name="delivered graph (j → k: j heard by k)", origin="/graph") if drawn(sc).graph_view
-             else rrb.TimeSeriesView(name="delivered links: up / lossy / failed, and in-degree", origin=GRAPH_SUMMARY,
-                                     plot_legend=rrb.PlotLegend(corner="RightTop")))
+             else rrb.Horizontal(  # two scales: links in the thousands, in-degrees of a few
+                 rrb.TimeSeriesView(name="links of the schedule", origin=f"{GRAPH_SUMMARY}/links",
+                                    plot_legend=rrb.PlotLegend(corner="RightTop")),
+                 rrb.TimeSeriesView(name="delivered in-degree", origin=f"{GRAPH_SUMMARY}/in_degree",
+                                    plot_legend=rrb.PlotLegend(corner="RightTop"))))
     side = rrb.Vertical(
         graph,
         rrb.TimeSeriesView(name="coordination errors, log10", origin="/errors",
@@ -244,7 +247,7 @@ class RunLogger:
         if shown.decimated:  # the others: one point each
             rec.log("/world/cloud", rr.Points3D.from_fields(colors=[CLOUD], radii=[0.08]), static=True)
         geo = scene.geometry
-        if shown.decimated and scene.G.name == "SO3":  # the sphere the attitudes' x axes point to
+        if shown.decimated and scene.G.name == "SO3":  # the sphere of the rotation axes
             rec.log("/world/cloud/sphere", rr.LineStrips3D(great_circles(scene.sphere_radius_m),
                                                            colors=[(120, 120, 140, 70)], radii=[0.01]), static=True)
         if geo.has_frames:
@@ -274,7 +277,7 @@ class RunLogger:
             rec.log(f"{GRAPH_SUMMARY}/links", rr.SeriesLines(
                 names=LINK_COUNT_NAMES, colors=[UP[:3], LOSSY[:3], FAILED[:3]]), static=True)
             rec.log(f"{GRAPH_SUMMARY}/in_degree", rr.SeriesLines(
-                names=IN_DEGREE_NAMES, colors=[(120, 120, 120), (200, 200, 255), (150, 150, 255), (90, 90, 255)],
+                names=IN_DEGREE_NAMES, colors=[(150, 150, 150), (200, 200, 255), (150, 150, 255), (110, 110, 255)],
                 widths=[1.0, 2.0, 1.5, 1.0]), static=True)
         rec.log("/scenario", rr.TextDocument(self.sc.to_toml(), media_type="text/plain"), static=True)
         rec.log(META, rr.AnyValues(schema=RECORDING_SCHEMA, source=source, run_id=run_id, group=scene.G.name,
@@ -285,7 +288,7 @@ class RunLogger:
         rec.log("/errors", rr.SeriesLines(names=errs.labels, widths=errs.widths, colors=errs.colours), static=True)
         if not shown.per_agent_series:
             rec.log("/errors/per_agent", rr.SeriesLines(
-                names=DISAGREEMENT_NAMES, colors=[(160, 230, 160), (90, 200, 90), (40, 140, 40)],
+                names=DISAGREEMENT_NAMES, colors=[(215, 190, 255), (175, 135, 245), (135, 90, 215)],
                 widths=[2.0, 1.5, 1.0]), static=True)
         rec.log("/links/delivery", rr.SeriesLines(names=scene.delivery.names), static=True)
         rec.log("/links/to_recorder_ms", rr.SeriesLines(
@@ -317,9 +320,9 @@ class RunLogger:
             return
         full = b if not shown.decimated else b.agents(shown.full)
         if shown.decimated:
-            self._send("/world/cloud", b.ticks,
-                       rr.Points3D.columns(positions=self.scene.cloud_points(b.g[:, shown.rest]).reshape(-1, 3))
-                       .partition([len(shown.rest)] * len(b)))
+            pts, ok = self.scene.cloud_points(b.g[:, shown.rest], b.xi[:, shown.rest])
+            self._send("/world/cloud", b.ticks, rr.Points3D.columns(positions=pts[ok]).partition(
+                ok.sum(axis=1).tolist()))
         self._log_data(b, revision=revision)
         self._log_estimates(full, P)
         if self.scene.offsets is not None:

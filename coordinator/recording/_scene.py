@@ -17,8 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coordinator.recording._decimate import Drawn, drawn
-from coordinator.recording._decimate import attitude_sphere_points as _sphere
+from coordinator.recording._decimate import Drawn, drawn, rotation_axis_points
 from swarm import metrics as M
 from swarm.report import error_series
 from swarm.scenario import Scenario
@@ -788,7 +787,7 @@ class Scene:
         self.drawn: Drawn = drawn(sc)
         self.geometry = Geometry(self.G, len(self.drawn.full))  # of the agents drawn in full
         self.trails = Trails(self.geometry)
-        # the cloud of the others: their positions, or on SO(3) their attitudes on a sphere inside the ring
+        # the cloud of the others: their positions, or on SO(3) their rotation axes on a sphere inside the ring
         self.sphere_radius_m = 0.5 * so3_ring_radius(len(self.drawn.full))
         self._cloud_geometry = Geometry(self.G, len(self.drawn.rest))
         self.circle_every = max(1, steps(CIRCLE_EVERY_S, self.dt))
@@ -807,11 +806,13 @@ class Scene:
         self.errors = ErrorPlot(sc)
         self._scripted = scripted_texts(sc)
 
-    def cloud_points(self, g: np.ndarray) -> np.ndarray:
-        """(B, R, 3) where the agents not drawn in full are drawn, from their poses (B, R, d, d)."""
+    def cloud_points(self, g: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """((B, R, 3) points, (B, R) which are drawn) of the agents not drawn in full, from their poses
+        (B, R, d, d) and applied velocities (B, R, n): their positions, or on SO(3) their rotation axes."""
         if self.G.name == "SO3":
-            return _sphere(self.G.rotation(g), self.sphere_radius_m)
-        return self._cloud_geometry.positions(g)
+            return rotation_axis_points(self.G.rotation(g), xi, self.sphere_radius_m)
+        P = self._cloud_geometry.positions(g)
+        return P, np.isfinite(P).all(axis=-1)
 
     def scripted_due(self, last_tick: int) -> list[tuple[float, str, str]]:
         """(t_s, level, text) of the scripted events up to `last_tick` not said yet."""
