@@ -16,8 +16,14 @@ coordinator/recording/_scene.py; here it only becomes entities:
   the coordinator (`/links/to_recorder_ms`); `/connectivity/...`: whether the last window T of delivered links had
   a root, and how many roots all windows so far share;
 * `/events`: faults, joins, leaves, crashes (`TextLog`); `/scenario`: the scenario TOML;
+* a large swarm (the scenario's `[recording]`, coordinator/recording/_decimate.py): only the agents drawn in full
+  under `/world/agents`, `/world/axes`, `/world/trails`, `/world/estimate/...`, `/world/target`, `/world/links`,
+  the others one point each in `/world/cloud` (SO(3): their rotation axes on `/world/cloud/sphere`);
+  `/graph_summary/links` and `/graph_summary/in_degree` instead of `/graph`; `/errors/per_agent`, quantiles of
+  the per-agent disagreement;
 * `/data/truth`, `/data/meta`, `/data/end`: the raw truth (g, ξ, aux, alive as float64 / uint8 lists, and the
-  delivered edges as one int32 list per tick, receiver and sender of each edge in turn), which `swarm check` reads
+  delivered edges as one uint16 (int32 past 65,536 agents) list per tick, receiver and sender of each edge in
+  turn), whatever is drawn, which `swarm check` reads
   back exactly; a truth row written again carries a higher `revision`.
 """
 
