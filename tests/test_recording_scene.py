@@ -367,3 +367,30 @@ def test_the_cloud_of_so3_rotation_axes_sits_on_the_sphere_and_the_rest_at_their
     pts, ok = scene.cloud_points(b.g[:, scene.drawn.rest], b.xi[:, scene.drawn.rest])
     np.testing.assert_allclose(pts, b.g[:, scene.drawn.rest][..., :3, 3])
     assert ok.all()
+
+
+def test_an_in_process_decimated_recording_with_its_ghost_says_the_joins_in_one_line(tmp_path):
+    """8 agents hosted in one block, [recording] thresholds low, the ghost on: the live recorder draws agents 1 and
+    5 in full (the ghost too, and only them), the rest as the cloud, the link summary, and one line for the joins."""
+    from coordinator import RecordingOptions, run_in_process
+    from coordinator.recording import read_recording
+    from swarm.scenario import RecordingSpec
+
+    sc = msgspec.structs.replace(R.scenario("lic-se2-ring", n_agents=8, duration_s=1.0, seed=SEED),
+                                 recording=RecordingSpec(agents_in_full=[5, 1], graph_view_max_agents=4,
+                                                         series_max_agents=4))
+    out = tmp_path / "run"
+    result = run_in_process(sc, agents_per_process=8, out_dir=out, recording=RecordingOptions(ghost=True),
+                            quiet=True)
+    assert result.summary["recorder"]["failure"] is None and result.summary["recorder"]["ghost"] == "recorded"
+    path = out / "recording.rrd"
+    got = read_recording(path)
+    np.testing.assert_array_equal(got.traj.g, result.trajectory.g)
+    texts = [text for _, _, text in R.rrd_events(path)]
+    assert "agents 0–7 joined" in texts and not any(t.startswith("agent 0 joined") for t in texts), texts
+    for entity, per_tick in (("/world/agents", 2), ("/ghost/world/agents", 2), ("/world/cloud", 6)):
+        ticks, rows = R.rrd_rows(path, entity, "Points3D:positions")
+        assert len(ticks) == sc.n_steps and {len(r) for r in rows} == {per_tick}, entity
+    entities = {c.entity_path for c in R.rrd_chunks(path)}
+    assert {"/graph_summary/links", "/graph_summary/in_degree", "/errors/per_agent"} <= entities
+    assert "/graph" not in entities and "/ghost/world/cloud" not in entities
