@@ -1,9 +1,9 @@
 """Recordings of runs: recording.rrd written live from the collector (the recorder), `swarm reference --rrd`,
 `swarm check`, `swarm view`.
 
-The rooms: `_scene.py` what is drawn each tick (pure numpy), `_decimate.py` what a large swarm's recording draws
-instead of every agent (pure numpy), `_rerun.py` the one module that imports Rerun
-(streams, entities, blueprint, reading files back), `_viewer.py` the viewer (spawned, headless, screenshots),
+The rooms: `_scene.py` what is drawn each tick, `_decimate.py` what a large swarm's recording draws instead of
+every agent, `_texts.py` the event log's texts (the three pure numpy), `_rerun.py` the one module that imports
+Rerun (streams, entities, blueprint, reading files back), `_viewer.py` the viewer (spawned, headless, screenshots),
 `_ghost.py` the reference run drawn faint, `_recorder.py` the live recorder, `_check.py` and `_format.py`
 `swarm check` and the file format as far as it is read without Rerun.
 

@@ -37,7 +37,8 @@ from coordinator.recording._rerun import (
     failure_text,
     open_stream,
 )
-from coordinator.recording._scene import TickBatch, error_stride, event_level, fault_text, summary_verdict
+from coordinator.recording._scene import TickBatch, error_stride
+from coordinator.recording._texts import event_level, fault_text, summary_verdict
 from coordinator.recording._viewer import spawn_for_view
 from swarm.scenario import Scenario
 from swarm.text import agents_text

@@ -1,6 +1,6 @@
 """What a recording draws, tick by tick, as arrays: the agents' positions and body axes, trails, each agent's
 estimate of the common motion, the links' states, delivery ratios, latency, connectivity windows, the error
-series, the palette and the event texts.
+series and the palette (the event texts: coordinator/recording/_texts.py).
 
 Pure numpy over batches of ticks (`TickBatch`): no Rerun here, so every piece is tested on its own. Each stateful
 piece carries only what the next batch needs of the last one (a trail's last point, a window's tail), never a
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coordinator.recording._decimate import Drawn, drawn, rotation_axis_points
+from coordinator.recording._texts import scripted_texts
 from swarm import metrics as M
 from swarm.report import error_series
 from swarm.scenario import Scenario
@@ -31,15 +32,14 @@ from topology import (
     build_schedule,
     edge_roots,
     schedule_edges,
-    step_of,
     tightest_window,
 )
 
 __all__ = ["MAX_SERIES", "Connectivity", "DeliveryRatio", "ErrorPlot", "Estimates", "FormationTarget", "Geometry",
            "HeldLatency", "LinkArrows", "LinkStates", "Scene", "TickBatch", "Trails", "agent_colours",
-           "changed_rows", "error_colours", "error_stride", "estimates", "event_level", "fault_text",
+           "changed_rows", "error_colours", "error_stride", "estimates",
            "formation_target", "graph_edge_lists", "hold_last", "link_latency", "rgba", "scene_extent_m",
-           "scripted_texts", "so3_ring_radius", "summary_verdict"]
+           "so3_ring_radius"]
 
 MAX_SERIES = 32  # more links (or agents) than this: plot their mean and minimum, not one line each
 MAX_UP_ARROWS = 600  # more links than this per tick: draw only the lossy and failed ones
@@ -715,61 +715,6 @@ class ErrorPlot:
         v = np.stack([*cols, np.full(len(b), self.sc.convergence.eps)], axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             return b.ticks, np.log10(np.maximum(np.abs(v), 10.0 ** LOG10_FLOOR))
-
-
-# -- texts -------------------------------------------------------------------------------------------------------
-def scripted_texts(sc: Scenario) -> list[tuple[int, str, str]]:
-    """(step, level, text) of the scenario's [[events]], with the automatic heals their for_s implies."""
-    out = []
-    for ev in sc.events:
-        step = step_of(ev.t_s, sc.dt_s)
-        for_s = f" for {ev.for_s:g} s" if ev.for_s else ""
-        if ev.action in ("fail", "heal"):
-            what = f"{ev.edge[0]}→{ev.edge[1]}" if ev.edge else "every failed link"
-            out.append((step, "WARN" if ev.action == "fail" else "INFO", f"scripted {ev.action} {what}{for_s}"))
-        elif ev.action == "partition":
-            out.append((step, "WARN", "scripted partition " + " / ".join(",".join(map(str, g)) for g in ev.groups)
-                        + for_s))
-        elif ev.action == "rejoin":
-            out.append((step, "INFO", "scripted rejoin"))
-        elif ev.action == "kill":
-            out.append((step, "ERROR", f"scripted kill of agent {ev.agent}"))
-        elif ev.action == "link":
-            parts = [f"{name} {v:g}" for name, v in (("loss", ev.loss), ("delay_ms", ev.delay_ms),
-                                                      ("jitter_ms", ev.jitter_ms)) if v is not None]
-            out.append((step, "WARN", f"scripted link {ev.edge[0]}→{ev.edge[1]}: " + ", ".join(parts)))
-        if ev.for_s and ev.action in ("fail", "partition"):
-            what = f"{ev.edge[0]}→{ev.edge[1]}" if ev.action == "fail" else "partition"
-            heal_step = step + max(1, steps(ev.for_s, sc.dt_s))
-            out.append((heal_step, "INFO", f"scripted {what} healed after {ev.for_s:g} s"))
-    return sorted(out, key=lambda x: x[0])
-
-
-def fault_text(f) -> str:
-    """A live fault as the event log says it was requested."""
-    edge = f"{f.edge[0]}→{f.edge[1]}" if f.edge else "every link"
-    for_s = f" for {f.for_s:g} s" if f.for_s else ""
-    if f.action == "partition":
-        return "partition " + " / ".join(",".join(map(str, g)) for g in f.groups) + for_s
-    if f.action in ("rejoin", "kill"):
-        return f.action if f.action == "rejoin" else f"kill agent {f.agent}"
-    return f"{f.action} {edge}{for_s}"
-
-
-def event_level(kind: str) -> str:
-    """The event log's level of a run event of this kind."""
-    return {"fault": "WARN", "left": "WARN", "stall": "ERROR", "lost": "ERROR"}.get(kind, "INFO")
-
-
-def summary_verdict(summary: dict) -> str:
-    conv = summary.get("convergence") or {}
-    uc = summary.get("uniform_connectivity") or {}
-    if not conv:
-        return ""
-    t_c = conv.get("t_coordinated_s")
-    coord = (f"coordinated: {conv.get('target')} < {conv.get('eps'):g} from t = {t_c:.2f} s" if conv.get("coordinated")
-             else f"not coordinated ({conv.get('target')})")
-    return f"run summary: {coord}; delivered graph: {uc.get('verdict', 'unknown')}"
 
 
 # -- a run's scene -----------------------------------------------------------------------------------------------
