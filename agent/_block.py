@@ -44,6 +44,7 @@ from topology import (
     Schedule,
     SensedEdges,
     apply_live_fault,
+    before_states,
     build_in_links,
     build_schedule,
     is_fresh,
@@ -199,6 +200,8 @@ class BlockController:
         self._delayed: list[tuple] = []  # realtime, per-link path: (release s, order, seq, j, k, payload, tick)
         self._order = itertools.count()
         self._latest_link: dict[tuple[int, int], tuple] = {}  # (j, k) → (payload, tick, seq, rx ns)
+        # realtime, per-link path: (j, k) → (tick, payload) of the state held before the latest (delay compensation)
+        self._before_link: dict[tuple[int, int], tuple] = {}
         self.agent_counters = {int(k): Counter() for k in self.ids}
         self.counters: Counter = Counter()  # the block's own (not any agent's)
         self._prepared: dict[int, _Edges] = {}
@@ -603,6 +606,7 @@ class BlockController:
         sc = self.scenario
         up_set = set(map(tuple, up.edges.tolist()))
         got: list[tuple[int, int, int, tuple]] = []  # (j, k, sent tick, payload)
+        before: list[tuple | None] = []  # per entry of got: (sent tick, payload) of the link's state before it
         if self.clock == "lockstep":
             for k in agents.tolist():
                 for j in self.in_neighbours[k]:
@@ -613,9 +617,11 @@ class BlockController:
                         if delay_s is not None:
                             self.latency.add(self._link_at(j, k), self._transit_ms[j] + 1e3 * delay_s)
                 for j in self.in_neighbours[k]:
-                    m = self.in_links[(j, k)].take(tick)
+                    link = self.in_links[(j, k)]
+                    m = link.take(tick)
                     if m is not None:
                         got.append((j, k, m[0], m[1]))
+                        before.append(link.before)
         else:
             self._release(now_ns, now_s)
             rt = sc.runtime
@@ -629,6 +635,7 @@ class BlockController:
                         self.agent_counters[k]["neighbour states too old"] += 1
                         continue
                     got.append((j, k, t_j, payload))
+                    before.append(self._before_link.get((j, k)))
         d = self.group.matrix_dim
         if not got:
             return (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, d, d)),
@@ -647,9 +654,12 @@ class BlockController:
             g_j = np.array([x[3][0] for x in got], dtype=float).reshape(-1, d, d)
             xi_j = np.array([x[3][2] for x in got], dtype=float).reshape(len(got), -1)
             age = tick - np.array([x[2] for x in got], dtype=np.int64)
+            compensate = sc.channel.compensate_delay
+            prev = before_states([(x[2], b) for x, b in zip(got, before, strict=True)], g_j, aux_j) \
+                if compensate else None
             lam, aux_j, near = neighbour_states(self.law, g_k, np.searchsorted(agents, dst), g_j, aux_j, xi_j,
-                                                age_ticks=age, dt_s=sc.dt_s,
-                                                compensate_delay=sc.channel.compensate_delay, radius_m=self._radius)
+                                                age_ticks=age, dt_s=sc.dt_s, compensate_delay=compensate,
+                                                radius_m=self._radius, before=prev)
         keep = np.ones(len(got), dtype=bool) if near is None else near
         if seen is not None:
             keep = keep & seen
@@ -672,6 +682,8 @@ class BlockController:
             if prev is not None and seq <= prev[2]:
                 self.in_links[(j, k)].counts["dropped: out of order"] += 1
             else:
+                if prev is not None:
+                    self._before_link[(j, k)] = (prev[1], prev[0])
                 self._latest_link[(j, k)] = (payload, tick, seq, now_ns)
 
     def _link_at(self, j: int, k: int) -> int:

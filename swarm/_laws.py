@@ -248,6 +248,9 @@ class Law:
     absolute_input: ClassVar[str | None] = None
     target: ClassVar[str] = "LIC"  # the coordination the law achieves: RIC, LIC or TC
     aux_kind: ClassVar[str] = "eta_r"  # how its auxiliaries agree: eta_r, eta_l, abg (inertial αβγ)
+    # delay compensation leads a neighbour's auxiliaries along their consensus rate where r·a ≥ this (r the
+    # consensus's relaxation rate, a the message's age; None: never): measured per law, docs/math.md#delay-compensation
+    aux_lead_from: ClassVar[float | None] = 0.0
 
     def __init__(self, group: type[LieGroup], *, gains: Gains | None = None,
                  actuation: Actuation | None = None, omega0: float | None = None) -> None:
@@ -317,6 +320,40 @@ class Law:
             return aux
         age = np.asarray(age_s, dtype=float).reshape(-1, *([1] * (np.ndim(xi) - 1)))
         return self.transport(aux, self.group.exp(age * np.asarray(xi, dtype=float)))
+
+    def aux_rate(self, aux: np.ndarray, aux_before: np.ndarray, h_before_now: np.ndarray,
+                 span_s) -> np.ndarray:
+        """How a neighbour's auxiliary state moved between two of its states `span_s` apart (rows of edges), in
+        the body frame of the newer: (aux − T(h)⁻¹ aux_before)/span with h = g_before⁻¹ g_now, the older state
+        re-expressed by the law's own transport. For every built-in law this is the consensus rate of the inertial
+        quantity, the frame's motion taken out: what the delay keeps from the receiver
+        (docs/math.md#delay-compensation)."""
+        aux = np.asarray(aux, dtype=float)
+        span = np.asarray(span_s, dtype=float).reshape(-1, *([1] * (aux.ndim - 1)))
+        if type(self).transport is not Law.transport:
+            aux_before = self.transport(np.asarray(aux_before, dtype=float), h_before_now)
+        return (aux - aux_before) / span
+
+    def lead_horizon(self, age_s, degree, *, gain: float | None = None) -> np.ndarray:
+        """How far (s) a neighbour's state stamped `age_s` ago is moved on along a consensus rate of gain `gain`
+        (k_c by default), for a receiver that heard `degree` messages (one per row): min(a, 1/(r(1 + r a))) with
+        r = gain·degree, the rate at which an agent's consensus relaxes. The whole age would extrapolate a delayed
+        consensus along its own rate and destabilise it at long delays; the bound keeps the step's delayed term a
+        contraction (docs/math.md#delay-compensation). The auxiliaries' lead (gain None) is zero where r·a is
+        below the law's `aux_lead_from` and everywhere if that is None."""
+        a = np.asarray(age_s, dtype=float)
+        r = (self.gains.k_c if gain is None else gain) * np.maximum(np.asarray(degree, dtype=float), 1.0)
+        h = np.minimum(a, 1.0 / (r * (1.0 + r * a)))
+        if gain is None:
+            if self.aux_lead_from is None:
+                return np.zeros_like(h)
+            h = np.where(r * a >= self.aux_lead_from, h, 0.0)
+        return h
+
+    def correction_gain(self) -> float | None:
+        """The gain of the consensus that the part of ξ_j beyond `prediction_velocity` carries (Theorem 1's q_j, a
+        formation's pull), whose bounded lead `lead_horizon(gain=…)` the prediction adds; None: no such part."""
+        return None
 
     def eta_left(self, aux: np.ndarray) -> np.ndarray:
         """The left-invariant velocity estimate η^l_k encoded by aux."""
@@ -416,6 +453,7 @@ class LICConsensus(RICConsensus):
 
 class TCGeneral(Law):
     """Theorem 1: (4:control_form), (v_kfortotal), (4A:consensus) on any Lie group."""
+    aux_lead_from = None  # its TC is set by the q loop on the raw η_j, which the lead slows at long delays
 
     name = "tc_general"
     equations = "(4:control_form), (v_kfortotal), (4A:consensus)"
@@ -459,6 +497,7 @@ class TCGeneral(Law):
 
 class TCBiInvariant(Law):
     """Theorem 2: (4:control_form), (4B:cons), (4B:vk); under-actuated as ξ = η + BBᵀq (also (4:SO3a))."""
+    aux_lead_from = 1.0  # below one relaxation per age the lead measured slower (docs/math.md#delay-compensation)
 
     name = "tc_biinvariant"
     equations = "(4:control_form), (4B:cons), (4B:vk), (4:SO3a)"
@@ -563,6 +602,7 @@ class SE3SteeringLinear(LICUnderactuated):
 
 class SE3SteeringHelical(LICUnderactuated):
     """Steering on SE(3), helical/circular motion: (SE3:uk) with the αβγ consensus of Section 5.2."""
+    aux_lead_from = 1.0  # as Theorem 2's: the αβγ lead measured slower below one relaxation per age
 
     name = "se3_steering_helical"
     equations = "(SE3:uk), αβγ consensus (Section 5.2)"
@@ -609,6 +649,7 @@ _J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 class SE2Steering(LICUnderactuated):
     """Steering on SE(2) (Remark 4), planar αβγ: aux (α, β1, β2, γ1, γ2) in the body frame."""
+    aux_lead_from = 1.0  # as Theorem 2's: the αβγ lead measured slower below one relaxation per age
 
     name = "se2_steering"
     equations = "Remark 4, planar αβγ"
@@ -655,6 +696,7 @@ class SE2Steering(LICUnderactuated):
 class SE2CircleEstimator(SE2Steering):
     """SE(2) steering with a fixed turning rate ω0 known to all (the SPL setting): aux is the body-frame
     centre estimate β, x_k = r_k + R_k β_k; u_k = ω0 (1 − k_p β_k1) = ω0 (1 + k_p <c_k − x_k, e^{iθ_k}>)."""
+    aux_lead_from = 0.0  # the centre estimates alone: the lead helps at every age (not the αβγ steering's 1.0)
 
     name = "se2_circle_estimator"
     equations = "Remark 4 with α ≡ ω0, γ ≡ 0, estimator form"

@@ -194,6 +194,7 @@ class FormationLaw(Law):
     and the applied ξ_k = log(h_k⁻¹ x_k⁻¹ x_k⁺ h_k)/dt. The virtual positions then take exactly the explicit
     Euler step of linear consensus and the virtual rotations the geodesic consensus step, under a common rigid
     motion. `control` gives the continuous-time field (dt → 0): ξ_k = η_k + Ad_{h_k}⁻¹ (v_k, ω_k)."""
+    aux_lead_from = None  # the pull's lead alone: leading η_j as well measured slower at 1 s
 
     name = "formation"
     equations = "virtual poses x_k = g_k h_k⁻¹ (Thunberg–Goncalves–Hu; Ren), (4A:consensus) on η"
@@ -298,6 +299,9 @@ class FormationLaw(Law):
         # pull is the consensus of the virtual poses itself, and extrapolating a delayed consensus along its own
         # rate overshoots and destabilises it at long delays (docs/math.md#delay-compensation)
         return self.eta_left(aux)
+
+    def correction_gain(self):
+        return self.gains.k_p
 
     def step(self, aux, nb, *, dt_s):
         xi, nxt, _ = self.step_with_increment(aux, nb, dt_s=dt_s)

@@ -36,6 +36,7 @@ from topology._graphs import (
 )
 from topology._link import (
     InLink,
+    before_states,
     build_in_links,
     channel_seed,
     is_fresh,
@@ -79,6 +80,7 @@ __all__ = [
     "SensorModel",
     "apply_live_fault",
     "base_edges",
+    "before_states",
     "binary_tree",
     "build_in_links",
     "build_schedule",

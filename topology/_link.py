@@ -23,8 +23,8 @@ from typing import Any
 from swarm.ticks import steps_ceil, steps_floor
 from topology._channel import LinkModel, LinkParams
 
-__all__ = ["InLink", "build_in_links", "channel_seed", "is_fresh", "link_params", "needs_channel", "neighbour_states",
-           "patched", "receive", "relative_poses"]
+__all__ = ["InLink", "before_states", "build_in_links", "channel_seed", "is_fresh", "link_params", "needs_channel",
+           "neighbour_states", "patched", "receive", "relative_poses"]
 
 
 def link_params(spec) -> LinkParams:
@@ -55,6 +55,10 @@ class InLink:
     scripted: list[tuple[int, Any]] = field(default_factory=list)
     _in_flight: list[tuple[int, int, Any]] = field(default_factory=list)  # (arrival tick, sent tick, payload)
     _last_used_tick: int = -1
+    # (sent tick, payload) of the message `take` returned before its newest: with it, delay compensation reads how
+    # j's auxiliary state moved between two of j's states (`neighbour_states`)
+    before: tuple[int, Any] | None = None
+    _last_used: tuple[int, Any] | None = field(default=None, repr=False)
 
     @property
     def src(self) -> int:
@@ -90,6 +94,7 @@ class InLink:
         self.counts["dropped: out of order"] += sum(1 for m in ready if m[1] <= self._last_used_tick)
         self._last_used_tick = best[1]
         self.counts["delivered"] += 1
+        self.before, self._last_used = self._last_used, (best[1], best[2])
         return best[1], best[2]
 
     def set_params(self, params: LinkParams) -> None:
@@ -160,16 +165,18 @@ def relative_poses(group, g_rx, rx, g_tx, tx, *, radius_m: float | None = None):
 
 
 def neighbour_states(law, g_rx, rx, g_tx, aux_tx, xi_tx, *, age_ticks, dt_s: float, compensate_delay: bool,
-                     radius_m: float | None = None):
+                     radius_m: float | None = None, before=None):
     """What the messages of the edges e (sender row e of `g_tx`, `aux_tx`, `xi_tx`, stamped `age_ticks[e]` ticks
     ago, received by the agent whose pose is row rx[e] of `g_rx`) become at their receivers: (λ_jk (E, d, d),
     aux_j (E, m), near (E,) bool or None).
 
     The one rule for every path that takes messages through their links (the reference swarm, a single agent, a
     block; lockstep and realtime). With delay compensation the sender's whole state is moved on to the receiver's
-    tick by its last applied velocity: the pose g_j·exp(age·dt·ξ_j), the auxiliary state by the law's own
-    prediction `Law.predict_aux` (the inertial quantity held, the body frame moved: docs/math.md#delay-compensation),
-    so that λ_jk and aux_j describe one instant. Without it, both as sent."""
+    tick: its auxiliary state first along its own consensus rate, read from the state of j the link passed before
+    (`before`: (g (E, d, d), aux (E, m), ticks (E,) between the two stamps, 0 where there is none)), over the law's
+    bounded horizon (`Law.aux_rate`, `Law.lead_horizon`); then pose and aux along the law's prediction velocity,
+    the pose g_j·exp(age·dt·v_j), the aux by `Law.predict_aux` (the inertial quantity held, the body frame moved:
+    docs/math.md#delay-compensation), so that λ_jk and aux_j describe one instant. Without it, both as sent."""
     import numpy as np
 
     group = law.group
@@ -180,12 +187,49 @@ def neighbour_states(law, g_rx, rx, g_tx, aux_tx, xi_tx, *, age_ticks, dt_s: flo
         old = np.flatnonzero(age > 0)
         if len(old):
             age_s = age[old] * dt_s
-            xi = law.prediction_velocity(aux_j[old], np.asarray(xi_tx, dtype=float)[old])
             g_j, aux_j = g_j.copy(), aux_j.copy()
+            if before is not None:
+                _lead_aux(law, g_j, aux_j, before, old, age_s, np.asarray(rx, dtype=np.intp), dt_s)
+            xi_sent = np.asarray(xi_tx, dtype=float)[old]
+            xi = law.prediction_velocity(np.asarray(aux_tx, dtype=float)[old], xi_sent)
+            gain = law.correction_gain()
+            if gain is not None:
+                rx_old = np.asarray(rx, dtype=np.intp)
+                degree = np.bincount(rx_old, minlength=int(rx_old.max()) + 1)[rx_old[old]]
+                xi = xi + (law.lead_horizon(age_s, degree, gain=gain) / age_s)[:, None] * (xi_sent - xi)
             g_j[old] = g_j[old] @ group.exp(age_s[:, None] * xi)
             aux_j[old] = law.predict_aux(aux_j[old], xi, age_s)
     lam, near = relative_poses(group, g_rx, rx, g_j, np.arange(len(g_j)), radius_m=radius_m)
     return lam, aux_j, near
+
+
+def _lead_aux(law, g_j, aux_j, before, old, age_s, rx, dt_s: float) -> None:
+    """aux_j[e] += horizon · rate for the delayed edges `old` whose link passed an earlier state of j (in place)."""
+    import numpy as np
+
+    g_b, aux_b, span = (np.asarray(x) for x in before)
+    has = span[old] > 0
+    if not has.any():
+        return
+    e = old[has]
+    h = law.group.relative(np.asarray(g_b[e], dtype=float), g_j[e])
+    rate = law.aux_rate(aux_j[e], np.asarray(aux_b[e], dtype=float), h, span[e] * dt_s)
+    degree = np.bincount(rx, minlength=int(rx.max()) + 1)[rx[e]]
+    aux_j[e] = aux_j[e] + law.lead_horizon(age_s[has], degree)[:, None] * rate
+
+
+def before_states(pairs, g_now, aux_now):
+    """`neighbour_states`'s `before` from, per edge, (sent tick of the state used now, (sent tick, payload) of the
+    one its link passed before it, or None); a payload is (g, aux, ξ). Edges without one get span 0."""
+    import numpy as np
+
+    g_b, aux_b = np.array(g_now, dtype=float), np.array(aux_now, dtype=float)
+    span = np.zeros(len(pairs), dtype=np.int64)
+    for e, (sent, prev) in enumerate(pairs):
+        if prev is not None and prev[0] < sent:
+            span[e] = sent - prev[0]
+            g_b[e], aux_b[e] = prev[1][0], prev[1][1]
+    return g_b, aux_b, span
 
 
 def receive(law, links: list[InLink], tick: int, g_k, *, dt_s: float, radius_m: float | None,
@@ -204,9 +248,11 @@ def receive(law, links: list[InLink], tick: int, g_k, *, dt_s: float, radius_m: 
     g_j = np.array([m[1][0] for _, m in got], dtype=float).reshape(-1, d, d)
     aux_j = np.array([m[1][1] for _, m in got], dtype=float).reshape(len(got), -1)
     xi_j = np.array([m[1][2] for _, m in got], dtype=float).reshape(len(got), -1)
+    before = before_states([(m[0], link.before) for link, m in got], g_j, aux_j) if compensate_delay else None
     lam, aux_j, near = neighbour_states(law, np.asarray(g_k, dtype=float).reshape(1, d, d),
                                         np.zeros(len(got), np.intp), g_j, aux_j, xi_j, age_ticks=tick - sent,
-                                        dt_s=dt_s, compensate_delay=compensate_delay, radius_m=radius_m)
+                                        dt_s=dt_s, compensate_delay=compensate_delay, radius_m=radius_m,
+                                        before=before)
     keep = np.ones(len(got), dtype=bool) if near is None else near
     for (link, _), ok in zip(got, keep.tolist(), strict=True):
         link.counts["used" if ok else "not used: out of range"] += 1
