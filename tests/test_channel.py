@@ -359,6 +359,62 @@ def test_delay_compensation_predicts_the_neighbours_whole_state_from_its_stamped
     np.testing.assert_array_equal(aux[0], aux_j)
 
 
+def test_delay_compensation_leads_the_auxiliaries_along_their_consensus_rate():
+    """j's states of ticks 0 and 1, each read 3 ticks later: the first as the frame prediction leaves it (no earlier
+    state of j on the link), the second moved on along the consensus rate the two give, over the bounded horizon
+    H = min(a, 1/(r(1 + r a))), r = k_c·d_k. What the consensus reads, Ad_λ aux_j in k's frame, is j's inertial
+    X_j(1) + H·(X_j(1) − X_j(0))/dt, whatever j's frame did between the stamps (docs/math.md#delay-compensation)."""
+    from swarm.laws import Gains, get_law
+    from swarm.lie import SE3
+    from topology import receive
+
+    law = get_law("lic")(SE3, gains=Gains(k_c=2.0))
+    rng = np.random.default_rng(SEED)
+    print(f"seed {SEED}")
+    dt = 0.01
+    g_j0, g_k = SE3.random(rng, (2,), position_scale=2.0)
+    xi_j = np.array([1.0, -0.4, 0.2, 0.3, -0.8, 1.5])
+    g_j1 = g_j0 @ SE3.exp(dt * xi_j)
+    aux0, aux1 = rng.standard_normal(6), rng.standard_normal(6)
+    link = InLink(LinkModel(LinkParams(delay_ms=25.0), SEED, 0, 1), dt)  # 3 ticks
+    link.offer(0, (g_j0, aux0, xi_j), up=True)
+    link.offer(1, (g_j1, aux1, xi_j), up=True)
+    _, lam, aux = receive(law, [link], 3, g_k, dt_s=dt, radius_m=None, compensate_delay=True)
+    np.testing.assert_allclose(SE3.Ad_apply(lam[0], aux[0]), SE3.Ad_apply(SE3.inverse(g_k) @ g_j0, aux0), atol=1e-12)
+    _, lam, aux = receive(law, [link], 4, g_k, dt_s=dt, radius_m=None, compensate_delay=True)
+    a, r = 3 * dt, 2.0 * 1
+    H = min(a, 1.0 / (r * (1.0 + r * a)))
+    x0, x1 = SE3.Ad_apply(g_j0, aux0), SE3.Ad_apply(g_j1, aux1)  # the inertial quantities j stamped
+    np.testing.assert_allclose(SE3.Ad_apply(lam[0], aux[0]), SE3.Ad_apply(SE3.inverse(g_k), x1 + H * (x1 - x0) / dt),
+                               atol=1e-10)
+    # without compensation: as sent
+    link = InLink(LinkModel(LinkParams(delay_ms=25.0), SEED, 0, 1), dt)
+    link.offer(0, (g_j0, aux0, xi_j), up=True)
+    link.offer(1, (g_j1, aux1, xi_j), up=True)
+    receive(law, [link], 3, g_k, dt_s=dt, radius_m=None, compensate_delay=False)
+    _, _, aux = receive(law, [link], 4, g_k, dt_s=dt, radius_m=None, compensate_delay=False)
+    np.testing.assert_array_equal(aux[0], aux1)
+
+
+def test_the_lead_horizon_is_bounded_and_gated_per_law():
+    """H(a) = min(a, 1/(r(1 + r a))): the whole age while r·a is small, then at most 1/r and falling, so the
+    delayed term of the consensus stays a contraction at any delay; a law's `aux_lead_from` gates the auxiliaries'
+    lead (Theorem 1: never; Theorem 2 and the αβγ steering laws: from r·a ≥ 1), not the pull's (gain given)."""
+    from swarm.laws import Gains, get_law
+    from swarm.lie import SE2
+
+    ages = np.array([0.01, 0.1, 0.3, 1.0, 2.0, 10.0])
+    lic = get_law("lic")(SE2, gains=Gains(k_c=1.0))
+    h = lic.lead_horizon(ages, np.full(len(ages), 2))
+    np.testing.assert_allclose(h, np.minimum(ages, 1.0 / (2.0 * (1.0 + 2.0 * ages))))
+    assert np.all(h <= ages) and np.all(2.0 * h < 1.0) and h[0] == ages[0] and h[-1] < 0.03
+    assert np.all(get_law("tc_general")(SE2).lead_horizon(ages, np.full(len(ages), 2)) == 0.0)
+    gated = get_law("tc_biinvariant")(SE2).lead_horizon(ages, np.full(len(ages), 2))
+    np.testing.assert_array_equal(gated > 0, 2.0 * ages >= 1.0)
+    pull = get_law("tc_general")(SE2).lead_horizon(ages, np.full(len(ages), 2), gain=1.0)
+    np.testing.assert_allclose(pull, h)
+
+
 _RING6 = """
 name = "compensation-{law}"
 group = "SE2"
@@ -395,12 +451,34 @@ def _t_eps_compensated(law: str, delay_ms: float, duration_s: float) -> dict[boo
 def test_delay_compensation_is_never_slower_at_a_short_and_a_long_delay(law):
     """SE(2) ring of 6, k_c = k_p = 2, constant delay on every link: with compensation the law coordinates no later
     than without, at 250 ms and at 600 ms. Predicting the pose alone (aux as sent) made Theorem 1 slower at 250 ms
-    and kept it from coordinating at all at 600 ms; the whole state predicted, T(λ_jk) aux_j is the inertial value
-    j stamped and the step is the uncompensated one to round-off (docs/math.md#delay-compensation)."""
+    and kept it from coordinating at all at 600 ms. Theorem 1 leads no auxiliary (its TC is set by the q loop):
+    the step is the uncompensated one to round-off. (L1) leads ξ^r along its consensus rate, and is faster at both
+    (docs/math.md#delay-compensation)."""
     for delay_ms in (250.0, 600.0):
         t = _t_eps_compensated(law, delay_ms, 35.0)
         assert t[False] is not None and t[True] is not None, t
         assert t[True] <= t[False] + 1e-6, t
+        if law == "lic":
+            assert t[True] <= 0.95 * t[False], t
+
+
+@pytest.mark.parametrize("name", ["formation-so3-polygon-ring", "ric-se3-ring"])
+def test_delay_compensation_is_faster_for_the_formation_and_a_consensus_law(name):
+    """The built-ins at 300 ms and 1 s on every link: compensated, no later than without at either, and at least
+    5 % sooner at 300 ms. The formation leads its pull over the bounded horizon (along its common motion alone it
+    was 19 % slower at 1 s); (L0) leads ξ along its consensus rate (docs/benchmarks.md#margins)."""
+    for delay_ms in (300.0, 1000.0):
+        t = {}
+        for compensate in (False, True):
+            sc = load_scenario(name)
+            sc = load_scenario(name, duration_s=30.0, record_every=10, channel=msgspec.structs.replace(
+                sc.channel, delay_ms=delay_ms, jitter_ms=0.0, delay_dist="constant", compensate_delay=compensate))
+            t[compensate] = convergence_report(sc, run_reference(sc)).t_coordinated_s
+        print(f"{name}, {delay_ms:g} ms: t_eps without / with compensation {t[False]} / {t[True]}")
+        assert t[False] is not None and t[True] is not None, t
+        assert t[True] <= t[False] + 1e-6, t
+        if delay_ms == 300.0:
+            assert t[True] <= 0.95 * t[False], t
 
 
 def test_delay_compensation_is_faster_where_the_law_reads_relative_poses():

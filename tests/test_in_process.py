@@ -412,10 +412,12 @@ def test_realtime_agents_wait_for_and_use_their_neighbours_states_of_the_same_ti
         assert "ticks with every neighbour's state of the tick" not in c and "same-tick waits timed out" not in c
 
 
-@pytest.mark.parametrize("name", ["tc-general-se2-ring", "formation-so3-polygon-ring", "splay-se2-pattern-ring"])
+@pytest.mark.parametrize("name", ["tc-general-se2-ring", "lic-se2-ring", "formation-so3-polygon-ring",
+                                  "splay-se2-pattern-ring"])
 def test_in_process_lockstep_equals_reference_with_delay_compensation(name):
     """A constant 150 ms on every link, compensated: the agents predict each delayed neighbour's whole state
-    (topology.neighbour_states) exactly as the reference does."""
+    (topology.neighbour_states: the auxiliaries led along the rate of the two newest states the link passed, the
+    pose along the prediction velocity and a formation's pull) exactly as the reference does."""
     sc = R.scenario(name, duration_s=1.0, seed=SEED)
     sc = with_raw(sc, {"channel": {"delay_ms": 150.0, "delay_dist": "constant", "compensate_delay": True}})
     tr, _ = equals_reference(sc, S.run_memory(sc))
