@@ -640,6 +640,24 @@ def test_validate_algebra(G):
             G.validate_algebra(np.zeros(shape))
 
 
+@over_groups
+def test_a_non_finite_element_gives_the_same_ieee_result_on_the_small_and_the_large_path(G):
+    """A step whose state overflowed feeds ±inf or NaN to exp and log: the per-element path (Python's `math`, which
+    raises on them) must give what the batch path gives, so the caller's finiteness check can name the agent."""
+    rng = np.random.default_rng(0)
+    for val in (np.nan, np.inf, -np.inf, 1e308):
+        x = rng.uniform(-1, 1, (2, G.dim))
+        x[1, -1] = val
+        big = np.concatenate([x, rng.uniform(-1, 1, (40, G.dim))])
+        with np.errstate(all="ignore"):
+            small_exp, large_exp = G.exp(x), G.exp(big)[:2]
+            np.testing.assert_array_equal(np.isfinite(small_exp), np.isfinite(large_exp))
+            np.testing.assert_allclose(small_exp[0], large_exp[0], atol=1e-12)
+            g = G.exp(x)
+            large_log = G.log(np.concatenate([g, G.exp(big)]))[:2]
+            np.testing.assert_array_equal(np.isfinite(G.log(g)), np.isfinite(large_log))
+
+
 # ---- batching --------------------------------------------------------------------------------------------
 
 
