@@ -4,8 +4,9 @@ The node hears its agents' poses from the world (their localisation) and their i
 to its `BlockController` (agent/_block.py: the control, pure), and publishes what comes out: each agent's state to
 its peers and its command to the world. One agent (`--id K`) is the block K..K and speaks as `agent/K`; a block
 (`--ids LO-HI`, "a host") speaks as `host/LO-HI`, and each of its agents keeps its own identity: its id, its
-liveliness token (`alive/agent/K`; the block's `alive/block/LO-HI` and, once every agent of it is, its
-`alive/block-ready/LO-HI`), its in-links with their own seeded channel models, its
+liveness (the process's one agent token names its agents: `alive/agent/K`, a block's `alive/agent/LO-HI`, and
+swarm/_liveness.py the runs still there once some left; besides, the block's `alive/block/LO-HI` and, once every
+agent of it is ready, its `alive/block-ready/LO-HI`), its in-links with their own seeded channel models, its
 sequence numbers and counters (reported as `agent/K`). A state from an agent of the block to another of the same
 block is handed over in memory, through the same link model a message from elsewhere goes through. Nothing
 absolute enters the law: each agent forms λ_jk = g_k⁻¹ g_j itself. With relative sensing the node hears what its
@@ -30,7 +31,7 @@ from swarm.bus import Bus
 from swarm.node import Node, Outbox, wall_ns
 from swarm.scenario import Scenario
 from swarm.text import agents_text
-from swarm.wire import CmdRows, StateRows, format_block, parse_block
+from swarm.wire import CmdRows, StateRows, agent_token_ids, format_block, parse_block
 from topology import SensedEdges
 
 __all__ = ["AgentNode", "parse_ids", "run_agent"]
@@ -70,7 +71,7 @@ class AgentNode(Node):
         self._poses: dict[int, tuple[np.ndarray, np.ndarray | None, SensedEdges | None]] = {}
         self._dead: set[int] = set()  # agents elsewhere whose token is gone
         self._dead_changes = 0
-        self._agent_tokens: dict[int, list] = {}
+        self._agent_tokens: dict[str, object] = {}  # <ids> → the token alive/agent/<ids> (swarm/_liveness.py)
         self._tick = 0  # the tick being computed: live faults apply from the next one
         self._seq_out = np.zeros(len(ids), dtype=np.int64)  # each agent's next state's sequence number
         self._sent = np.zeros(len(ids), dtype=np.int64)  # states put per agent
@@ -149,31 +150,34 @@ class AgentNode(Node):
                 with self._cond:
                     (self._blocks.add if alive else self._blocks.discard)(block)
                     self._cond.notify_all()
-            return
-        if key.startswith(self.keys.alive("agent", "")):
-            j = self.keys.last_segment_int(key)
-            # a scripted kill takes effect at its tick; the token's departure may overtake the last data
-            if j is not None and 0 <= j < self.scenario.n_agents and not self.ctrl.mine[j] \
-                    and j not in self.ctrl.schedule.scripted_kills():
-                with self._cond:
-                    (self._dead.discard if alive else self._dead.add)(j)
-                    self._dead_changes += 1
-                    self._cond.notify_all()
+
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        # a scripted kill takes effect at its tick; the token's departure may overtake the last data
+        scripted, mine = self.ctrl.schedule.scripted_kills(), self.ctrl.mine
+        came = [j for j in joined[~mine[joined]].tolist() if j not in scripted]
+        went = [j for j in left[~mine[left]].tolist() if j not in scripted]
+        if came or went:
+            with self._cond:
+                self._dead.difference_update(came)
+                self._dead.update(went)
+                self._dead_changes += 1
+                self._cond.notify_all()
 
     # -- identity ----------------------------------------------------------------------------------
-    def announce(self, *, peers: list[str], timeout_s: float, all_sources: bool = True) -> None:
+    def announce(self, *, peers: list[str], timeout_s: float, all_sources: bool = True, agents=()) -> None:
         """The handshake, in an order that cannot deadlock and loses nothing: the block's token first (the world
         batches poses by block; peers learn where this block's states are put); then, once every in-neighbour is
         covered by a block token, a subscription to exactly those blocks' states (not to every block's: a ring of
-        100 single agents would hear 10,000 states a tick instead of 200); then the agents' tokens (a peer waits
-        on those, and a token follows the subscriptions declared before it on the same link); the peers'; ready.
+        100 single agents would hear 10,000 states a tick instead of 200); then the agent token naming this
+        process's agents (a peer waits for its neighbours to be named, and a token follows the subscriptions declared
+        before it on the same link); the peers'; ready.
         `all_sources` False (a rejoin: some in-neighbours may be gone for good): the peers first, then the blocks of
         the in-neighbours there are."""
         self._tokens.append(self.bus.token(self.keys.alive("block", self.block)))
         sources = self.ctrl.sources
         deadline = time.monotonic() + timeout_s
         if not all_sources:
-            self.wait_peers(peers, timeout_s=timeout_s)
+            self.wait_peers(peers, timeout_s=timeout_s, agents=agents)
 
         def covered() -> bool:
             return all(any(lo <= j <= hi for lo, hi in self._blocks) for j in sources)
@@ -189,16 +193,28 @@ class AgentNode(Node):
             blocks = sorted(b for b in self._blocks if any(b[0] <= j <= b[1] for j in sources))
         for lo, hi in blocks:
             self._subs.append(self.bus.subscribe(self.keys.states(format_block(lo, hi)), self._on_states))
-        self._agent_tokens = {int(k): [self.bus.token(self.keys.alive("agent", int(k)))] for k in self.ids}
-        self.wait_peers(peers, timeout_s=max(0.0, deadline - time.monotonic()))
+        self._name_agents()
+        self.wait_peers(peers, timeout_s=max(0.0, deadline - time.monotonic()), agents=agents)
         # one readiness token for the whole block: start-up costs a token per process, not per agent
         self._tokens.append(self.bus.token(self.keys.alive("block-ready", self.block)))
         self.waiting_for = lambda: "ready: waiting for the start signal"
 
+    def _name_agents(self) -> None:
+        """Declare the agent tokens naming exactly the agents here (swarm/_liveness.py): `K` for a single agent,
+        one `LO-HI` per run of a block's agents still here. The new ones first, then the ones that named an agent
+        that left: to everyone else the others never went."""
+        present = np.array([k for k in self.ids.tolist() if k not in self.ctrl.gone], dtype=np.int64)
+        want = agent_token_ids(present, single=self.single)
+        for ids in want:
+            if ids not in self._agent_tokens:
+                self._agent_tokens[ids] = self.bus.token(self.keys.alive("agent", ids))
+        for ids in [i for i in self._agent_tokens if i not in want]:
+            self._agent_tokens.pop(ids).undeclare()
+
     def _leave_agent(self, k: int) -> None:
-        """Agent k stops as if its robot had died: its tokens go, nothing more is sent for it."""
-        for tok in self._agent_tokens.pop(k, []):
-            tok.undeclare()
+        """Agent k stops as if its robot had died: no token names it any more, nothing more is sent for it."""
+        if self._agent_tokens:
+            self._name_agents()
 
     # -- the loop's side ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -430,9 +446,10 @@ class AgentNode(Node):
             self.started.set()
             self._adopt()
         else:
-            peers = [keys.alive("world"), keys.alive("coordinator")]
-            peers += [self.agent_key(j) for j in sorted(set(ctrl.sources) | set(ctrl.sinks))]
-            self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
+            # the in- and out-neighbours named by agent tokens: their subscriptions to what this block sends are in
+            self.announce(peers=[keys.alive("world"), keys.alive("coordinator")],
+                          agents=sorted(set(ctrl.sources) | set(ctrl.sinks)),
+                          timeout_s=self.scenario.runtime.startup_timeout_s)
         self.started.wait()
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()
@@ -474,9 +491,8 @@ class AgentNode(Node):
         self._close_outbox()
         for s in self._subs:
             s.undeclare()
-        for toks in self._agent_tokens.values():
-            for tok in toks:
-                tok.undeclare()
+        for tok in self._agent_tokens.values():
+            tok.undeclare()
         self._agent_tokens.clear()
         super().close()
 

@@ -20,6 +20,7 @@ from coordinator._spill import SpillArrays
 from swarm.node import Node
 from swarm.report import target_error
 from swarm.scenario import Scenario, initial_state
+from swarm.text import agents_text
 from swarm.ticks import steps_ceil
 from swarm.trajectory import DeliveredEdges, Trajectory
 
@@ -63,6 +64,11 @@ def carry_aux(aux: np.ndarray, alive: np.ndarray, before: np.ndarray | None) -> 
     last = None if prev is None else prev.copy()
     aux[~alive] = np.nan
     return aux, last
+
+
+def _agents_source(ids: list[int]) -> str:
+    """An event's source for some agents: `agent/K` for one, `agents 0–2499` (swarm.text.agents_text) for more."""
+    return f"agent/{ids[0]}" if len(ids) == 1 else agents_text(ids)
 
 
 class _TickEdges:
@@ -248,21 +254,25 @@ class Collector:
         if kind not in ("done",):
             self.echo(f"[{wall:7.2f} s] {source}: {kind}: {text}")
 
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        """Agents whose token came back rejoined, agents no token names any more are lost: one event for all the
+        agents of one token change (a hosted block's: `agents 0–2499`), `agent/K` for one."""
+        if self.node.stopped.is_set():
+            return
+        back = [k for k in joined.tolist() if k in self.lost]
+        gone = [k for k in left.tolist() if k not in self.lost]
+        self.lost.difference_update(back)
+        self.lost.update(gone)
+        self.ever_lost.update(gone)
+        if back:
+            self.record(_agents_source(back), "rejoined", "liveliness token back", t_s=self.latest_t())
+        if gone:
+            self.record(_agents_source(gone), "lost", "liveliness token gone (process died or disconnected)",
+                        t_s=self.latest_t())
+
     def on_liveliness(self, key: str, alive: bool) -> None:
         keys = self.node.keys
-        if key.startswith(keys.alive("agent", "")):
-            k = keys.last_segment_int(key)
-            if k is None or self.node.stopped.is_set():
-                return
-            if alive and k in self.lost:
-                self.lost.discard(k)
-                self.record(f"agent/{k}", "rejoined", "liveliness token back", t_s=self.latest_t())
-            elif not alive and k not in self.lost:
-                self.lost.add(k)
-                self.ever_lost.add(k)
-                self.record(f"agent/{k}", "lost", "liveliness token gone (process died or disconnected)",
-                            t_s=self.latest_t())
-        elif key == keys.alive("world") and not alive and not self.node.stopped.is_set():
+        if key == keys.alive("world") and not alive and not self.node.stopped.is_set():
             self.record("world", "lost", "liveliness token gone")
             self.world_lost.set()
 

@@ -80,6 +80,7 @@ def run_plan(plan: RunPlan, launcher: Launcher, *, status: Status, signals: bool
     collector = Collector(node, sc, echo=status.echo, realtime=plan.clock == "realtime",
                           spill_dir=layout.root if layout is not None else None)
     node.on_liveliness = collector.on_liveliness  # type: ignore[method-assign]
+    node.on_agents = collector.on_agents  # type: ignore[method-assign]
     recorder = None
     if plan.recording.record:  # its own subscribers on this bus, from before any child starts
         recorder, why = _attach_recorder(plan, node, collector, status)

@@ -64,6 +64,6 @@ def status_line(sc: Scenario, collector: Collector, node: Node, rate_per_s: floa
     done = collector.n_ticks
     err = collector.current_error()
     err_text = f"{err[0]} {err[1]:.2e}" if err else ""
-    alive = sum(node.agent_key(k) in node.alive_keys() for k in range(sc.n_agents))
+    alive = node.agents_alive.count()
     return (f"{bar(done, sc.n_steps)} t={done * sc.dt_s:6.2f}s  agents {alive}/{sc.n_agents}  "
             f"{rate_per_s:7.0f} msg/s  {err_text}")

@@ -130,19 +130,18 @@ class WorldProcess(Node):
             if block is not None and block[1] < self.n:
                 with self._cond:
                     (self._blocks.add if alive else self._blocks.discard)(block)
-            return
-        if key.startswith(self.keys.alive("agent", "")):
-            k = self.keys.last_segment_int(key)
-            if k is None or not 0 <= k < self.n or k in self.schedule.scripted_kills():
-                return  # a scripted kill takes effect at its tick; the token's departure may race ahead of data
-            with self._cond:
-                if alive:
-                    self._alive.add(k)
-                    self._joined.add(k)
-                elif k in self._alive:
-                    self._alive.discard(k)
-                    self.counters["agents lost"] += 1
-                self._cond.notify_all()
+
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        # a scripted kill takes effect at its tick; the token's departure may race ahead of data
+        scripted = self.schedule.scripted_kills()
+        came = [k for k in joined.tolist() if k not in scripted]
+        went = [k for k in left.tolist() if k not in scripted]
+        with self._cond:
+            self._alive.update(came)
+            self._joined.update(came)
+            self.counters["agents lost"] += len(self._alive.intersection(went))
+            self._alive.difference_update(went)
+            self._cond.notify_all()
 
     # -- one tick ----------------------------------------------------------------------------------
     def _publish_poses(self, alive: set[int]) -> None:
@@ -275,13 +274,14 @@ class WorldProcess(Node):
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run(self) -> None:
-        peers = [self.keys.alive("coordinator")] + [self.agent_key(k) for k in range(self.n)]
+        agents = range(self.n)  # every agent named by an agent token (one per process)
         if self.resumed:
             # the run is under way: no start signal will come, and agents that died meanwhile stay gone
-            peers = [self.keys.alive("coordinator")]
+            agents = range(0)
             self.started.set()
             self.event("resumed", f"from checkpoint tick {self.tick}", t_s=self.tick * self.scenario.dt_s)
-        self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
+        self.announce(peers=[self.keys.alive("coordinator")], agents=agents,
+                      timeout_s=self.scenario.runtime.startup_timeout_s)
         self.started.wait()
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()

@@ -10,7 +10,10 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
+import numpy as np
+
 from swarm._bus import Bus
+from swarm._liveness import AgentTokens
 from swarm._scenario import Scenario
 from swarm._text import alive_text
 from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, run_secret
@@ -55,6 +58,10 @@ class Node:
         self.waiting_for: Callable[[], str] = lambda: "connecting"
         self.bus = bus  # the node's own from here: closed with it
         self._tokens: list = []
+        # the agents alive, from the agent tokens (one per process: swarm/_liveness.py); `_alive_cond` wakes the
+        # waits on them
+        self.agents_alive = AgentTokens(self.keys.alive("agent", ""), sc.n_agents)
+        self._alive_cond = threading.Condition()
         self._events = bus.publisher(self.keys.events, congestion="block")
         self._control_sub = bus.subscribe(self.keys.control("run"), self._on_control)
         self._watcher = bus.watch(self.keys.alive_all(), on_change=self._on_liveliness)
@@ -90,33 +97,51 @@ class Node:
         if not alive and key == self.keys.alive("coordinator"):
             # Without the coordinator nobody records or stops the run: stop instead of running on.
             self.stop()
+        moved = self.agents_alive.update(key, alive)
+        if moved is not None and (len(moved[0]) or len(moved[1])):
+            self.on_agents(*moved)
+        with self._alive_cond:
+            self._alive_cond.notify_all()
         self.on_liveliness(key, alive)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """Subclass hook; runs on the bus's callback thread."""
 
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        """Subclass hook: the agents whose tokens came (`joined`) and went (`left`) by one token change (sorted
+        ids; a hosted block's agents come and go together). Runs on the bus's callback thread."""
+
     # -- handshake ------------------------------------------------------------------------------------
-    def announce(self, *, peers: list[str], timeout_s: float) -> None:
+    def announce(self, *, peers: list[str], timeout_s: float, agents=()) -> None:
         self._tokens.append(self.bus.token(self.keys.alive(self.role, self.index)))
-        self.wait_peers(peers, timeout_s=timeout_s)
+        self.wait_peers(peers, timeout_s=timeout_s, agents=agents)
         self._tokens.append(self.bus.token(self.keys.alive(f"{self.role}-ready", self.index)))
         self.waiting_for = lambda: "ready: waiting for the start signal"
 
-    def wait_peers(self, peers: list[str], *, timeout_s: float) -> None:
-        """Wait for the peers' liveliness tokens, saying so in `waiting_for` while it lasts."""
-        self.waiting_for = lambda: f"waiting for the liveliness tokens of {alive_text(set(peers) - self.alive_keys())}"
+    def missing_peers(self, peers: list[str], agents=()) -> str:
+        """The peers' keys not alive and the `agents` no agent token names, in a line."""
+        gone = self.agents_alive.missing(agents) if len(agents) else np.zeros(0, dtype=np.int64)
+        return alive_text((set(peers) - self.alive_keys()) | {self.agent_key(int(k)) for k in gone})
+
+    def wait_peers(self, peers: list[str], *, timeout_s: float, agents=()) -> None:
+        """Wait for the peers' liveliness tokens and for agent tokens naming every one of `agents`, saying so in
+        `waiting_for` while it lasts."""
+        self.waiting_for = lambda: f"waiting for the liveliness tokens of {self.missing_peers(peers, agents)}"
+        wanted = set(peers)
+        ids = np.unique(np.asarray(list(agents), dtype=np.int64))
+
+        def up() -> bool:
+            if self.stopped.is_set():
+                return True
+            return wanted <= self._watcher.alive() and not len(self.agents_alive.missing(ids))
+
         deadline = time.monotonic() + timeout_s
-        while True:  # in slices: a stop (the coordinator gave up on the start-up) ends the wait
-            remaining = deadline - time.monotonic()
-            try:
-                self._watcher.wait_alive(peers, timeout=max(0.0, min(_STOP_CHECK_S, remaining)))
-                return
-            except TimeoutError:
-                if self.stopped.is_set():
-                    return
-                if remaining <= _STOP_CHECK_S:
-                    missing = alive_text(set(peers) - self.alive_keys())
-                    raise TimeoutError(f"not alive after {timeout_s:.1f}s: {missing}") from None
+        with self._alive_cond:  # woken by every token change; in slices, so that a stop ends the wait too
+            while not up():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"not alive after {timeout_s:.1f}s: {self.missing_peers(peers, ids)}")
+                self._alive_cond.wait(min(_STOP_CHECK_S, remaining))
 
     def startup_text(self) -> str:
         """One line: how far start-up got (`waiting_for`), for a process stopped before the run started."""
@@ -135,6 +160,7 @@ class Node:
         return self._watcher.alive()
 
     def agent_key(self, k: int) -> str:
+        """The liveliness key of a single agent K (`--id K`); a hosted block's token names its agents as `LO-HI`."""
         return self.keys.alive("agent", k)
 
     # -- events ---------------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
 """Key expressions and messages of a run (msgspec, msgpack, HMAC-signed), with strict counted decoding."""
 
+from swarm._liveness import AgentTokens, agent_token_ids, agents_of_token
 from swarm._wire import (
     SCHEMA_VERSION,
     SECRET_ENV,
@@ -32,6 +33,7 @@ from swarm._wire import (
 __all__ = [
     "SCHEMA_VERSION",
     "SECRET_ENV",
+    "AgentTokens",
     "AnyMsg",
     "Channel",
     "CmdRows",
@@ -49,6 +51,8 @@ __all__ = [
     "StateRows",
     "States",
     "WorldTick",
+    "agent_token_ids",
+    "agents_of_token",
     "channels_for",
     "flat",
     "format_block",

@@ -40,8 +40,9 @@ from coordinator.recording._rerun import (
 from coordinator.recording._scene import TickBatch, error_stride, event_level, fault_text, summary_verdict
 from coordinator.recording._viewer import spawn_for_view
 from swarm.scenario import Scenario
+from swarm.text import agents_text
 from swarm.trajectory import Trajectory
-from swarm.wire import channels_for
+from swarm.wire import AgentTokens, channels_for
 
 __all__ = ["Recorder", "attach_recorder"]
 
@@ -114,6 +115,7 @@ class Recorder:
             bus.subscribe(keys.control("fault"), self._on_fault),
             bus.subscribe(keys.link_stats("*"), self._on_links),
         ]
+        self._agents = AgentTokens(keys.alive("agent", ""), sc.n_agents)
         self.watcher = bus.watch(keys.alive_all(), on_change=self._on_liveliness)
         self.thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self.thread.start()
@@ -154,11 +156,16 @@ class Recorder:
             self._queue(("fault", msg, None, self.collector.latest_tick))
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
-        parts = key.split("/")
-        role, who = (parts[-2], parts[-1]) if len(parts) >= 2 else ("", "")
-        if role not in ("agent", "world"):
-            return
-        name = f"agent {who}" if role == "agent" else "world"
+        # an agent token names the agents of its process (swarm/_liveness.py): its change, one line for them all
+        moved = self._agents.update(key, alive)
+        if moved is not None:
+            for ids, joined in ((moved[0], True), (moved[1], False)):
+                if len(ids):
+                    self._say_liveliness(agents_text(ids), joined)
+        elif key == self.node.keys.alive("world"):
+            self._say_liveliness("world", alive)
+
+    def _say_liveliness(self, name: str, alive: bool) -> None:
         if alive:
             self._queue((None, "INFO", f"{name} joined", self.collector.latest_tick))
         elif not self.node.stopped.is_set():  # at the end everyone leaves: "world: done" already says so
