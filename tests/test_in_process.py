@@ -254,6 +254,10 @@ def test_kill_through_the_fault_desk_of_a_separate_and_of_a_hosted_agent(live):
     assert run.ask(S.fault("kill", agent=5)).startswith("ok: kill agent 5 (t = ")
     assert run.ask(S.fault("kill", agent=1)).startswith("ok: kill agent 1 (t = ")
     assert run.ask(S.fault("kill", agent=5)) == "error: agent 5 is not running here"
+    # the host's one agent token becomes the runs of its agents still there
+    with run.bus.watch(run.keys.alive_all("agent")) as w:
+        w.wait_alive([run.keys.alive("agent", "0-0"), run.keys.alive("agent", "2-3")], timeout=10.0)
+        w.wait_gone([run.keys.alive("agent", "0-3")], timeout=10.0)
     result = run.join()
     tr, summary = result.trajectory, result.summary
     assert result.exit_code in (0, 1) and summary["ticks"] == sc.n_steps, summary["failure"]
@@ -266,6 +270,39 @@ def test_kill_through_the_fault_desk_of_a_separate_and_of_a_hosted_agent(live):
     assert len(left) == 1 and left[0].startswith("killed (swarm kill) at tick "), summary["events"]
     lost = {e["source"] for e in summary["events"] if e["kind"] == "lost"}
     assert lost == {"agent/1", "agent/5"}
+
+
+def test_a_hosted_block_that_dies_is_lost_as_its_agents_in_one_event(live, tmp_path):
+    """A host is one agent token (alive/agent/0-3), not one per agent: when its process dies (the launcher's kill:
+    its bus closed under it) the world stops integrating its four agents, the survivors stop waiting for their
+    states (a lockstep tick would stall otherwise), and the collector and the recorder say so once for the block."""
+    from coordinator import RecordingOptions
+    from swarm.wire import Keys
+
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=6, duration_s=3.0, seed=SEED)
+    run = live(sc, "live-host-crash", agents_per_process=(4, 1, 1), out_dir=tmp_path / "run",
+               recording=RecordingOptions(ghost=False))
+    run.wait_ticks(40)
+    keys = Keys("live-host-crash")
+    with run.bus.watch(keys.alive_all("agent")) as w:
+        w.wait_alive([keys.alive("agent", "0-3"), keys.alive("agent", 4), keys.alive("agent", 5)], timeout=10.0)
+        assert w.alive() == {keys.alive("agent", "0-3"), keys.alive("agent", 4), keys.alive("agent", 5)}
+    run.launcher.kill("agents-0-3")
+    result = run.join()
+    tr, summary = result.trajectory, result.summary
+    # the survivors run to the end; a host process killed by a signal is a process that failed (exit 3), as before
+    assert summary["ticks"] == sc.n_steps and summary["exit_codes"]["agents-0-3"] == -9
+    assert result.exit_code == 3 and all(c == 0 for name, c in summary["exit_codes"].items() if name != "agents-0-3")
+    lost = [e for e in summary["events"] if e["kind"] == "lost"]
+    assert [(e["source"], e["text"]) for e in lost] == [
+        ("agents 0–3", "liveliness token gone (process died or disconnected)")], summary["events"]
+    t_lost = round(lost[0]["t_s"] / sc.dt_s)
+    assert not tr.alive[-1, :4].any() and tr.alive[-1, 4:].all()
+    assert np.allclose(tr.g[-20:, :4], tr.g[-20, :4])  # the world no longer moves them
+    assert tr.adjacency[t_lost + 2:, :, :4].sum() == 0  # nobody used their states after they were gone
+    assert summary["counters"]["world"]["agents lost"] == 4
+    said = [text for _, _, text in R.rrd_events(tmp_path / "run" / "recording.rrd") if "lost" in text]
+    assert said == ["agents 0–3 lost: liveliness token gone (process died or disconnected)"], said
 
 
 def test_a_lockstep_run_whose_world_dies_fails_at_once_naming_it(live, capsys):
