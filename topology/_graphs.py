@@ -56,11 +56,21 @@ def complete(n: int) -> np.ndarray:
     return _arr((j, k) for j in range(n) for k in range(n) if j != k)
 
 
+_RANDOM_ROWS = 256  # rows of the (n, n) draw at a time: 10,000 agents draw 20 MB at once, not 800 MB
+
+
 def random_directed(n: int, *, p: float, rng: np.random.Generator) -> np.ndarray:
-    mask = rng.random((n, n)) < p
-    np.fill_diagonal(mask, False)
-    k, j = np.nonzero(mask)
-    return _arr(zip(j, k, strict=True))
+    """Each ordered pair j ⇝ k (j ≠ k) with probability p: the (n, n) uniform draw, made in slices of rows (the
+    generator's stream is the same whatever the slices), so the graph of a seed is the same at any N."""
+    parts = []
+    for lo in range(0, n, _RANDOM_ROWS):
+        mask = rng.random((min(_RANDOM_ROWS, n - lo), n)) < p
+        k, j = np.nonzero(mask)
+        k = k + lo
+        keep = k != j
+        parts.append(np.stack([j[keep], k[keep]], axis=1))
+    e = np.concatenate(parts) if parts else np.zeros((0, 2), dtype=np.intp)
+    return _arr(e)
 
 
 def switch_base(n: int) -> np.ndarray:
