@@ -37,6 +37,7 @@ from agent._links import LinkLatency
 from swarm.laws import Law, Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.ticks import steps_floor
+from swarm.trajectory import unique_ints
 from swarm.wire import StateRows
 from topology import (
     InLink,
@@ -145,7 +146,7 @@ class BlockController:
         self._sources = np.array(self.sources, dtype=np.intp)
         out_of = union[mine[union[:, 0]]]
         self.sinks = sorted({int(k) for k in out_of[:, 1] if not mine[k]})  # receivers outside the block
-        self._senders = np.unique(into[:, 0])
+        self._senders = unique_ints(into[:, 0])
         self._need = np.zeros(n, dtype=bool)  # whose states the block keeps
         self._need[self._senders] = True
         self._need[self.ids] = True
@@ -407,7 +408,7 @@ class BlockController:
             active = np.zeros(self.n, dtype=bool)
             active[np.asarray(agents, dtype=np.intp)] = True
             e = self.link_edges
-            senders = np.unique(e[active[e[:, 1]] & ~self.mine[e[:, 0]], 0])
+            senders = unique_ints(e[active[e[:, 1]] & ~self.mine[e[:, 0]], 0])
         late = senders[self._tick_j[senders] < tick].tolist()
         if not late:
             return []

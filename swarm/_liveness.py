@@ -14,6 +14,8 @@ import threading
 
 import numpy as np
 
+from swarm._trajectory import unique_ints
+
 __all__ = ["AgentTokens", "agent_token_ids", "agents_of_token"]
 
 
@@ -90,6 +92,6 @@ class AgentTokens:
 
     def missing(self, ids) -> np.ndarray:
         """The agents of `ids` no live token names (sorted)."""
-        a = np.unique(np.asarray(list(ids) if not isinstance(ids, np.ndarray | range) else ids, dtype=np.int64))
+        a = unique_ints(np.asarray(list(ids) if not isinstance(ids, np.ndarray | range) else ids, dtype=np.int64))
         with self._lock:
             return a[self._cover[a] == 0]

@@ -16,6 +16,7 @@ from swarm._bus import Bus
 from swarm._liveness import AgentTokens
 from swarm._scenario import Scenario
 from swarm._text import alive_text
+from swarm._trajectory import unique_ints
 from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, run_secret
 
 __all__ = ["Node", "publish_control", "wall_ns"]
@@ -128,7 +129,7 @@ class Node:
         `waiting_for` while it lasts."""
         self.waiting_for = lambda: f"waiting for the liveliness tokens of {self.missing_peers(peers, agents)}"
         wanted = set(peers)
-        ids = np.unique(np.asarray(list(agents), dtype=np.int64))
+        ids = unique_ints(np.asarray(list(agents), dtype=np.int64))
 
         def up() -> bool:
             if self.stopped.is_set():

@@ -6,13 +6,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from swarm._trajectory import unique_ints
+
 __all__ = ["agents_text", "alive_text", "id_ranges"]
 
 
 def id_ranges(ids: Iterable[int], *, limit: int = 8) -> str:
     """Sorted distinct ids as ranges: "0–2, 7, 9–12"; past `limit` ranges the first ones and how many more:
     "0, 2, 4, … (500 in all, in 500 runs)". Ids carry no thousands separator (the comma separates them)."""
-    a = np.unique(np.asarray(list(ids) if not isinstance(ids, np.ndarray) else ids, dtype=np.int64))
+    a = unique_ints(np.asarray(list(ids) if not isinstance(ids, np.ndarray) else ids, dtype=np.int64))
     if not len(a):
         return ""
     breaks = np.flatnonzero(np.diff(a) != 1)
@@ -28,7 +30,7 @@ def id_ranges(ids: Iterable[int], *, limit: int = 8) -> str:
 
 def agents_text(ids: Iterable[int], n_agents: int | None = None, *, limit: int = 8) -> str:
     """"none", "all 10,000 agents" (every one of n_agents), "agent 7" or "agents 0–2, 7"."""
-    a = np.unique(np.asarray(list(ids) if not isinstance(ids, np.ndarray) else ids, dtype=np.int64))
+    a = unique_ints(np.asarray(list(ids) if not isinstance(ids, np.ndarray) else ids, dtype=np.int64))
     if not len(a):
         return "none"
     if n_agents is not None and len(a) == n_agents and n_agents > 1:

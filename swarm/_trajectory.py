@@ -18,11 +18,24 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory"]
+__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory", "unique_ints"]
 
 # `dense` refuses above this many T·N·N entries (1 GB of uint8): the edge list is the form that scales.
 DENSE_MAX_ENTRIES = 1_000_000_000
 _EDGE_KEYS = ("edge_sample", "edge_receiver", "edge_sender")
+
+
+
+def unique_ints(a) -> np.ndarray:
+    """The sorted distinct values of a 1-D integer array (np.unique's answer) by one sort: numpy's hash-based
+    np.unique (2.3 and later) takes 60× as long at millions of values (10 s for the 8 M edges of 10,000 agents)."""
+    s = np.sort(np.asarray(a).ravel())
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
 
 
 @dataclass(frozen=True)
@@ -50,7 +63,7 @@ class DeliveredEdges:
         if len(k) and (min(k.min(), j.min()) < 0 or max(k.max(), j.max()) >= n_agents):
             raise ValueError(f"edges: agent index out of range [0, {n_agents})")
         n = max(1, n_agents)
-        key = np.unique((row * n + k) * n + j)
+        key = unique_ints((row * n + k) * n + j)
         row, rest = np.divmod(key, n * n)
         k, j = np.divmod(rest, n)
         ptr = np.searchsorted(row, np.arange(n_samples + 1)).astype(np.int64)

@@ -1,5 +1,5 @@
 """The `trajectory.npz` contract."""
 
-from swarm._trajectory import DENSE_MAX_ENTRIES, DeliveredEdges, Trajectory
+from swarm._trajectory import DENSE_MAX_ENTRIES, DeliveredEdges, Trajectory, unique_ints
 
-__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory"]
+__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory", "unique_ints"]

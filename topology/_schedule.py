@@ -3,6 +3,7 @@ swarm and the live system ask the same object the same question and get the same
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +76,15 @@ class PeriodicSchedule(Schedule):
         return np.unique(np.concatenate(self.classes), axis=0) if self.classes else np.zeros((0, 2), np.intp)
 
 
+@functools.lru_cache(maxsize=4)
+def _random_graph(n: int, p: float, seed: int) -> np.ndarray:
+    """The random digraph of a seed, drawn once per process (n² uniforms: 1.3 s at 10,000 agents, and a process
+    builds its schedule several times); read-only, as every caller shares it."""
+    e = random_directed(n, p=p, rng=np.random.default_rng(np.random.SeedSequence([seed, 2])))
+    e.flags.writeable = False
+    return e
+
+
 def base_edges(sc: Scenario) -> np.ndarray:
     g, n = sc.graph, sc.n_agents
     if g.kind == "ring":
@@ -88,8 +98,7 @@ def base_edges(sc: Scenario) -> np.ndarray:
     if g.kind == "complete":
         return complete(n)
     if g.kind == "random":
-        seed = sc.seed if g.seed is None else g.seed
-        return random_directed(n, p=g.p, rng=np.random.default_rng(np.random.SeedSequence([seed, 2])))
+        return _random_graph(n, g.p, sc.seed if g.seed is None else g.seed)
     if g.kind == "switch":
         return switch_base(n)
     if g.kind == "range":

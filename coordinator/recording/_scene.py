@@ -21,7 +21,7 @@ from swarm import metrics as M
 from swarm.report import error_series
 from swarm.scenario import Scenario
 from swarm.ticks import steps
-from swarm.trajectory import DeliveredEdges, Trajectory
+from swarm.trajectory import DeliveredEdges, Trajectory, unique_ints
 from topology import (
     LinkFaults,
     MarkovSchedule,
@@ -610,7 +610,7 @@ class Connectivity:
 
     def _window_roots(self, keys: list[np.ndarray], dead: np.ndarray) -> np.ndarray:
         """Roots of the union of these ticks' links (δ = one tick), the last window's answer when it is the same."""
-        union = np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
+        union = unique_ints(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
         tag = (union.tobytes(), np.packbits(dead).tobytes())
         if self._last is not None and self._last[:2] == tag:
             return self._last[2]
