@@ -297,10 +297,14 @@ class Collector:
     def current_error(self) -> tuple[str, float] | None:
         """For the status line; a large swarm's errors (O(N) each) are recomputed less often, not every 0.1 s."""
         n = self.sc.n_agents
-        every_s = 0.1 * max(1, math.ceil(n / 200))
+        # and never more than a tenth of a core: the exact error is O(N²) at worst (3 s a call at 10,000 SE(3)
+        # agents far from coordination), and its thread is the one the run's callbacks share the GIL with
+        every_s = max(0.1 * max(1, math.ceil(n / 200)), 10 * getattr(self, "_err_cost_s", 0.0))
         now = time.monotonic()
         if now - getattr(self, "_err_at", -math.inf) >= every_s:
-            self._err, self._err_at = self._current_error(), now
+            self._err = self._current_error()
+            self._err_at = time.monotonic()
+            self._err_cost_s = self._err_at - now
         return self._err
 
     def _current_error(self) -> tuple[str, float] | None:

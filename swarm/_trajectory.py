@@ -26,6 +26,9 @@ _EDGE_KEYS = ("edge_sample", "edge_receiver", "edge_sender")
 
 
 
+COMPRESS_MAX_BYTES = 256_000_000  # a trajectory larger than this (its arrays' bytes) is written uncompressed
+
+
 def unique_ints(a) -> np.ndarray:
     """The sorted distinct values of a 1-D integer array (np.unique's answer) by one sort: numpy's hash-based
     np.unique (2.3 and later) takes 60× as long at millions of values (10 s for the 8 M edges of 10,000 agents)."""
@@ -238,12 +241,16 @@ class Trajectory:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         e = self.edges
-        np.savez_compressed(
-            path, t=self.t, g=self.g, xi=self.xi, aux=self.aux, edge_sample=e.row().astype(np.int32),
+        arrays = dict(
+            t=self.t, g=self.g, xi=self.xi, aux=self.aux, edge_sample=e.row().astype(np.int32),
             edge_receiver=e.receiver.astype(np.int32), edge_sender=e.sender.astype(np.int32),
             group=np.array(self.group), law=np.array(self.law), dt_s=np.array(self.dt_s),
             aux_labels=np.array(self.aux_labels, dtype=str), scenario=np.array(self.scenario_toml),
             alive=np.asarray(self.alive, dtype=bool))
+        # Deflating float64 poses gains ~30 % at ~15 MB/s: 40 s for the 540 MB of 10,000 agents over 10 s. Past
+        # COMPRESS_MAX_BYTES the file is stored (np.load reads both alike).
+        raw = sum(np.asarray(a).nbytes for a in arrays.values())
+        (np.savez if raw > COMPRESS_MAX_BYTES else np.savez_compressed)(path, **arrays)
         return path
 
     @classmethod

@@ -438,17 +438,15 @@ class GraphChanges:
         self._prev_up: np.ndarray | None = None
         self._prev_alive: np.ndarray | None = None
 
-    def edges(self, up: np.ndarray) -> tuple[list[int], list[tuple[str, str]], list[int]]:
-        """(rows that changed, their edges as node-id pairs row after row, edges per row)."""
+    def edges(self, up: np.ndarray) -> tuple[list[int], np.ndarray, list[int]]:
+        """(rows that changed, their edges j → k row after row as (E, 2) node ids, edges per row)."""
         rows = changed_rows(up, self._prev_up).tolist()
         self._prev_up = up[-1].copy()
-        pairs, lengths = [], []
-        lj, lk = self.links.link_j, self.links.link_k
-        for i in rows:
-            e = np.flatnonzero(up[i])
-            pairs += [(str(a), str(c)) for a, c in zip(lj[e].tolist(), lk[e].tolist(), strict=True)]
-            lengths.append(len(e))
-        return rows, pairs, lengths
+        if not rows:
+            return rows, np.zeros((0, 2), dtype=np.int64), []
+        r, e = np.nonzero(up[rows])
+        lengths = np.bincount(r, minlength=len(rows)).tolist()
+        return rows, np.stack([self.links.link_j[e], self.links.link_k[e]], axis=1), lengths
 
     def nodes(self, alive: np.ndarray) -> tuple[list[int], np.ndarray]:
         """(rows where who is alive changed, (rows·N, 3) node colours)."""
@@ -460,11 +458,10 @@ class GraphChanges:
         return rows, np.concatenate([np.where(alive[i][:, None], self.colours, GREY) for i in rows])
 
 
-def graph_edge_lists(edges: DeliveredEdges) -> tuple[list[tuple[str, str]], list[int]]:
-    """Delivered edges → j → k as node-id pairs row after row (self-loops left out), and their count per row."""
+def graph_edge_lists(edges: DeliveredEdges) -> tuple[np.ndarray, list[int]]:
+    """Delivered edges → j → k as (E, 2) node ids row after row (self-loops left out), and their count per row."""
     up = edges.without_self_loops()
-    pairs = [(str(a), str(c)) for a, c in zip(up.sender.tolist(), up.receiver.tolist(), strict=True)]
-    return pairs, up.counts().tolist()
+    return np.stack([up.sender, up.receiver], axis=1), up.counts().tolist()
 
 
 class DeliveryRatio:
