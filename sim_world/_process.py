@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_world._commands import CommandTable
 from sim_world._dynamics import world_step
 from swarm.bus import Bus, Publisher
 from swarm.node import Node
@@ -38,6 +39,11 @@ _CHECKPOINT_EVERY_S = 0.2
 _REBASE_AFTER_PERIODS = 5
 
 
+def _ids(agents: set[int]) -> np.ndarray:
+    """A set of agents as an increasing array."""
+    return np.sort(np.fromiter(agents, dtype=np.int64, count=len(agents)))
+
+
 class WorldProcess(Node):
     def __init__(self, sc: Scenario, *, run_id: str, bus: Bus, clock: str,
                  checkpoint: Path | None = None, resume: bool = False, secret: bytes | str | None = "env") -> None:
@@ -47,9 +53,9 @@ class WorldProcess(Node):
         n = sc.n_agents
         self.n = n
         self._cond = threading.Condition()
-        # per agent: (tick, seq, ξ, used) of its command; realtime also the monotonic time it was received
-        self._cmds: dict[int, tuple] = {}  # lockstep: this tick's commands
-        self._latest: dict[int, tuple[tuple, float]] = {}  # realtime: (command, monotonic receive time)
+        # per agent: the tick, seq, ξ, sources and receive time of its command (lockstep: this tick's; realtime:
+        # its latest), under _cond
+        self._cmds = CommandTable(n, sc.lie_group().dim)
         self._alive = set(range(n))
         self._joined: set[int] = set()
         self.tick = 0
@@ -87,38 +93,33 @@ class WorldProcess(Node):
         rows = self.channels["cmds"].decode(payload, key=key)
         if rows is None or not len(rows.agents):
             return
-        admitted = self._act.admits(rows.xi).tolist()
-        used, counts = rows.used.tolist(), rows.used_count.tolist()
-        start = 0
-        for i, k in enumerate(rows.agents.tolist()):
-            sources, start = tuple(used[start:start + counts[i]]), start + counts[i]
-            if not admitted[i]:
-                self._reject_cmd(key, "outside actuation set C")
-                continue
-            self._accept(k, (rows.tick, rows.seq, rows.xi[i], sources), key)
-
-    def _accept(self, k: int, cmd: tuple, key: str) -> None:
-        tick, seq = cmd[0], cmd[1]
+        admitted = self._act.admits(rows.xi)
+        if not admitted.all():
+            self._reject_cmd(key, "outside actuation set C", int(np.count_nonzero(~admitted)))
+        take = np.flatnonzero(admitted)
+        agents, tick, seq = rows.agents[take], rows.tick, rows.seq
         with self._cond:
             if self.clock == "lockstep":
                 if tick != self.tick:
-                    self._reject_cmd(key, "not for the current tick")
+                    self._reject_cmd(key, "not for the current tick", len(take))
                     return
-                self._cmds[k] = cmd
                 self._cond.notify_all()  # only lockstep's tick waits for commands
             else:
                 if tick < self.tick - self._stale_ticks:
                     # computed from a pose long gone (an agent resuming from a stall works through its backlog)
-                    self._reject_cmd(key, "computed from a stale pose")
+                    self._reject_cmd(key, "computed from a stale pose", len(take))
                     return
-                prev = self._latest.get(k)
-                if prev is not None and seq <= prev[0][1]:
-                    self.counters["commands out of order"] += 1
-                    return
-                self._latest[k] = (cmd, time.monotonic())
+                newer = seq > self._cmds.seq[agents]
+                if not newer.all():
+                    self.counters["commands out of order"] += int(np.count_nonzero(~newer))
+                    take, agents = take[newer], agents[newer]
+            # a later command of an agent for the tick replaces its row
+            self._cmds.put(agents, rows.xi[take], rows.used_start[take], rows.used_count[take], rows.used,
+                           tick=tick, seq=seq, at_s=time.monotonic())
 
-    def _reject_cmd(self, key: str, reason: str) -> None:
-        self.channels["cmds"].rejected[(key, reason)] += 1
+    def _reject_cmd(self, key: str, reason: str, n: int = 1) -> None:
+        if n:
+            self.channels["cmds"].rejected[(key, reason)] += n
 
     def on_stop(self) -> None:
         with self._cond:
@@ -181,11 +182,12 @@ class WorldProcess(Node):
         rows = rows.astype(np.intp)
         return SensedRows(self.tick, t_s, ids, stop - start, sensed.edges[rows, 0], sensed.lam[rows])
 
-    def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
+    def _advance(self, xi: np.ndarray, alive: set[int], edges: np.ndarray) -> None:
+        """Publish the tick's truth (`edges`: (E, 2) (k, j), by k) and integrate it."""
         n = self.n
-        edges = tuple(x for k in sorted(used) for j in used[k] for x in (k, j))
         tick = WorldTick(v=SCHEMA_VERSION, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g),
-                         xi=flat(xi), alive=tuple(sorted(alive)), edges=edges, sensed=self._sensed_pairs)
+                         xi=flat(xi), alive=tuple(sorted(alive)), edges=tuple(edges.ravel().tolist()),
+                         sensed=self._sensed_pairs)
         self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         # An agent that is gone does not move: its row keeps its last pose.
         moving = np.zeros(n, dtype=bool)
@@ -214,22 +216,24 @@ class WorldProcess(Node):
                 alive = set(self._alive)
             self._publish_poses(alive)
             with self._cond:
-                ok = self._cond.wait_for(lambda: set(self._alive) <= set(self._cmds) or self.stopped.is_set(),
+                ok = self._cond.wait_for(lambda: self._cmds.have[_ids(self._alive)].all() or self.stopped.is_set(),
                                          timeout=stall)
                 if self.stopped.is_set():
                     return
                 if not ok:
-                    missing = sorted(set(self._alive) - set(self._cmds))
+                    ids = _ids(self._alive)
+                    missing = ids[~self._cmds.have[ids]]
                     self.counters["stalls"] += 1
                     self.event("stall", f"tick {self.tick}: no command from {agents_text(missing)} within {stall:g} s",
                                t_s=self.tick * sc.dt_s)
                     return
-                cmds, self._cmds = self._cmds, {}
-                alive = set(self._alive) & set(cmds)
-            xi = np.zeros((self.n, self.group.dim))
-            for k in alive:
-                xi[k] = cmds[k][2]
-            self._advance(xi, alive, {k: cmds[k][3] for k in alive})
+                ids = _ids(self._alive)
+                ids = ids[self._cmds.have[ids]]
+                xi = np.zeros((self.n, self.group.dim))
+                xi[ids] = self._cmds.xi[ids]
+                edges = self._cmds.edges(ids)
+                self._cmds.clear()
+            self._advance(xi, set(ids.tolist()), edges)
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run_realtime(self) -> None:
@@ -257,20 +261,15 @@ class WorldProcess(Node):
                     # far behind (a starved host): pace from now on instead of bursting to catch up
                     start = time.monotonic() - (self.tick + 1) * period
                     self.counters["schedule re-based"] += 1
-            with self._cond:
-                latest = dict(self._latest)
-            now = time.monotonic()
+            ids = _ids(alive)
             xi = np.array(rest, dtype=float)
-            used: dict[int, tuple[int, ...]] = {}
-            for k in alive:
-                got = latest.get(k)
-                if got is None or now - got[1] > hold:
-                    self.counters["stale command ticks"] += 1
-                    used[k] = ()
-                    continue
-                xi[k] = got[0][2]
-                used[k] = got[0][3]  # the applied command carries j's information into this tick
-            self._advance(xi, alive, used)
+            with self._cond:
+                fresh = self._cmds.have[ids] & (time.monotonic() - self._cmds.at_s[ids] <= hold)
+                self.counters["stale command ticks"] += int(np.count_nonzero(~fresh))
+                ids = ids[fresh]
+                xi[ids] = self._cmds.xi[ids]
+                edges = self._cmds.edges(ids)  # the applied command carries j's information into this tick
+            self._advance(xi, alive, edges)
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run(self) -> None:
