@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator._spill import SpillArrays
+from coordinator._spill import SpillArrays, SpillEdges
 from swarm.node import Node
 from swarm.report import target_error
 from swarm.scenario import Scenario, initial_state
@@ -71,39 +71,6 @@ def _agents_source(ids: list[int]) -> str:
     return f"agent/{ids[0]}" if len(ids) == 1 else agents_text(ids)
 
 
-class _TickEdges:
-    """The delivered edges of each tick, as the commands bring them (under the collector's lock)."""
-
-    def __init__(self, n_agents: int) -> None:
-        self.n = n_agents
-        self._parts: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}  # tick → [(agents, edges (E, 2) k, j)]
-
-    def add(self, tick: int, agents: np.ndarray, edges: np.ndarray) -> None:
-        if len(agents):
-            self._parts.setdefault(tick, []).append((np.asarray(agents, dtype=np.int32),
-                                                     np.asarray(edges, dtype=np.int32).reshape(-1, 2)))
-
-    def _tick(self, tick: int) -> np.ndarray:
-        parts = self._parts.get(tick)
-        if not parts:
-            return np.zeros((0, 2), dtype=np.int32)
-        if len(parts) > 1:  # newest first: an agent's row is the newest command's that names it; merged once
-            taken = np.zeros(self.n, dtype=bool)
-            keep = []
-            for agents, e in reversed(parts):
-                keep.append(e[~taken[e[:, 0]]])
-                taken[agents] = True
-            parts[:] = [(np.flatnonzero(taken).astype(np.int32), np.concatenate(keep[::-1]))]
-        return parts[0][1]
-
-    def of(self, ticks: np.ndarray) -> DeliveredEdges:
-        ticks = np.asarray(ticks, dtype=np.int64)
-        per = [self._tick(int(t)) for t in ticks.tolist()]
-        e = np.concatenate(per) if per else np.zeros((0, 2), dtype=np.int32)
-        rows = np.repeat(np.arange(len(ticks)), [len(p) for p in per])
-        return DeliveredEdges.from_coo(rows, e[:, 0], e[:, 1], n_samples=len(ticks), n_agents=self.n)
-
-
 class Collector:
     """The coordinator's view of the run, filled from zenoh callbacks."""
 
@@ -126,9 +93,10 @@ class Collector:
         self._xi = zeros((T, n, self.n_alg), np.float64)
         self._alive = zeros((T, n), bool)
         self._aux = self._spill.full((T, n, self.m), np.nan, np.float64)
-        # the delivered graph, O(E) a tick and in memory (8 bytes an edge): each tick's admitted commands as (their
-        # agents, their edges k ⇐ j) in the order they came; a later command of an agent for the tick replaces its row
-        self._edges = _TickEdges(n)
+        # the delivered graph, O(E) a tick (8 bytes an edge): each tick's admitted commands as (their agents, their
+        # edges k ⇐ j) in the order they came, a later command of an agent for the tick replacing its row; the ticks
+        # the run has moved past merged into a file (coordinator/_spill.py SpillEdges)
+        self._edges = SpillEdges(n, T, self._spill)
         # relative sensing: s[t, k, j] = 1 when k's sensors reported j at tick t (the world's truth feed says)
         self._sensed = zeros((T, n, n), np.uint8) if sc.sensing.mode == "relative" else None
         # when each tick came, whose state and command for it came, and how late each state reached us
@@ -278,7 +246,10 @@ class Collector:
 
     def release_settled(self) -> None:
         """Rows well behind the newest tick leave resident memory (they stay in the spill files)."""
-        self._spill.release(self.latest_tick - self._resident_ticks)
+        before = self.latest_tick - self._resident_ticks
+        self._spill.release(before)
+        with self.lock:
+            self._edges.settle(before)
 
     def ticking_s(self) -> float:
         """Wall seconds from the start to the last tick heard (0 without a tick)."""

@@ -6,8 +6,9 @@ from __future__ import annotations
 import os
 
 import numpy as np
+import pytest
 
-from coordinator._spill import SpillArrays
+from coordinator._spill import SpillArrays, SpillEdges
 
 
 def _mapping_rss_kb(arr: np.ndarray) -> int:
@@ -66,3 +67,38 @@ def test_without_a_directory_the_arrays_are_ordinary(tmp_path):
     a = sp.full((10, 3), np.nan, np.float64)
     assert isinstance(a, np.ndarray) and a.base is None and np.isnan(a).all()
     sp.release(5)  # nothing to release: a no-op
+
+
+@pytest.mark.parametrize("in_files", [True, False])
+def test_spilled_edges_keep_the_newest_command_of_each_agent_and_leave_memory_once_settled(tmp_path, in_files):
+    """The collector's delivered edges (SpillEdges): per tick, a later command of an agent replaces its row;
+    ticks the run moved past are merged into the file and leave the in-memory table; a late command for a settled
+    tick still replaces its agent's row there; the answer is the same wherever a tick is held."""
+    n, T = 5, 400
+    sp = SpillArrays(tmp_path if in_files else None)
+    edges = SpillEdges(n, T, sp)
+    for t in range(T):
+        # block 0–2 with agent 0 using 1 and 2, agent 2 using 1; block 3–4 with agent 3 using t % 5 unless 3
+        edges.add(t, np.array([0, 1, 2]), np.array([[0, 1], [0, 2], [2, 1]]))
+        edges.add(t, np.array([3, 4]), np.array([[3, t % 5]]) if t % 5 != 3 else np.zeros((0, 2)))
+        if t % 2:  # agent 0 again, a newer command: it used 4 only
+            edges.add(t, np.array([0]), np.array([[0, 4]]))
+        if t % 50 == 49:
+            edges.settle(t - 10)
+    assert edges.open_ticks <= 11 and edges.settled_before == T - 11
+    edges.add(5, np.array([2]), np.array([[2, 3]]))  # late, onto a settled tick
+    got = edges.of(np.arange(T))
+
+    def expected(t):
+        rows = [[0, 4]] if t % 2 else [[0, 1], [0, 2]]
+        rows += [[2, 3]] if t == 5 else [[2, 1]]
+        rows += [[3, t % 5]] if t % 5 != 3 else []
+        return sorted(rows)
+
+    for t in range(T):
+        i = slice(got.ptr[t], got.ptr[t + 1])
+        assert sorted(np.stack([got.receiver[i], got.sender[i]], axis=1).tolist()) == expected(t), t
+    edges.settle(T)
+    assert edges.open_ticks == 0
+    again = edges.of(np.arange(T))
+    assert np.array_equal(again.ptr, got.ptr) and np.array_equal(again.sender, got.sender)
