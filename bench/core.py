@@ -44,6 +44,7 @@ TITLE = "Core: batched Lie group ops vs a per-object loop; reference swarm agent
 
 TARGET_AGENT_STEPS_PER_S = 1_000_000
 TARGET_N = 10_000
+LARGE_N = 100_000  # the reference swarm at ten times the target's N: its throughput is measured, not judged
 SCENARIOS = (("tc-general-se3-ring", "SE(3) Theorem 1"), ("se2-steering-switch", "SE(2) steering"))
 _LIE_SECTION = "Lie group ops (ops/s = group elements per second)"
 _REF_SECTION = "Reference swarm (ReferenceSwarm.step, no recording)"
@@ -264,8 +265,9 @@ def _wire_rows(*, repeat: int, rounds: int) -> list[dict]:
 
 
 def run(quick: bool) -> list[dict]:
-    """quick: batches of 1,000 and loops of 100, one round of three repeats; N = 10,000 is still measured."""
-    sizes = (100, 1_000, TARGET_N)
+    """quick: batches of 1,000 and loops of 100, one round of three repeats; N = 10,000 and 100,000 are still
+    measured."""
+    sizes = (100, 1_000, TARGET_N, LARGE_N)
     if quick:
         rows = _lie_rows(n_batch=1_000, n_loop=100, repeat=3, rounds=1)
         return (rows + _reference_rows(sizes=sizes, repeat=3, rounds=1) + _sign_rows(repeat=3, rounds=2)

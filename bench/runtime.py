@@ -86,6 +86,17 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
+def _peak_rss_kb(pid: int) -> int | None:
+    """VmHWM of one process (its peak resident set so far), kB; None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def _thread_cpu_s(pid: int) -> dict[str, float]:
     """CPU seconds of one process's threads, summed by thread name: zenoh's runtime names its threads (`app-0`,
     `net-0`, `rx-1`, ...: the digits dropped here), lieswarm's outbox names its own, the main thread is `main` and
@@ -163,6 +174,7 @@ class _Launch:
     lifetime_cpu_s: float
     t_launch: float
     leftovers: list[int] = field(default_factory=list)
+    peak_rss_kb: dict[int, int] = field(default_factory=dict)  # pid → VmHWM at its last sample before it ended
 
     def _window(self, run_s: float) -> list[_Sample]:
         """The samples of the steady state, [start + 1 s, start + run_s − 1 s] (all of them for a very short run)."""
@@ -249,6 +261,7 @@ def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_proc
     reader.start()
     samples: list[_Sample] = []
     roles: dict[int, str] = {}
+    peak: dict[int, int] = {}
     completed = False
     try:
         give_up = time.monotonic() + startup_timeout_s + 60.0
@@ -271,6 +284,9 @@ def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_proc
             cpu = {pid: c for pid in roles if (c := _cpu_s(pid)) is not None}
             threads = {pid: _thread_cpu_s(pid) for pid in profiled}
             samples.append(_Sample(t, cpu, _host_busy_s(), threads))
+            for pid in cpu:
+                if (hwm := _peak_rss_kb(pid)) is not None:
+                    peak[pid] = max(peak.get(pid, 0), hwm)
             try:
                 proc.wait(timeout=_SAMPLE_S)  # the sampling period; returns as soon as the run ends
                 break
@@ -288,7 +304,7 @@ def _launch(cmd: list[str], *, run_id: str, tmp: Path, start_marker: str, n_proc
     if leftovers:
         _kill_all(proc, run_id)
     return _Launch(run_id, proc.returncode, lines, roles, samples, t_start[0], t_end, _children_cpu_s() - cpu0,
-                   t_launch, leftovers)
+                   t_launch, leftovers, peak)
 
 
 # --------------------------------------------------------------------------- the two kinds of run

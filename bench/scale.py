@@ -1,4 +1,4 @@
-"""Scale: one process per agent for N = 10, 20, 50, 100 against bare zenoh, and hosted blocks up to 1,000 agents.
+"""Scale: one process per agent for N = 10, 20, 50, 100 against bare zenoh, and hosted blocks up to 10,000 agents.
 
 Method: the runtime suite's (bench/runtime.py): real `swarm run --clock realtime` launches, CPU of every process
 of the run from /proc over the steady-state window, world ticks per wall second, deadline misses, agent→agent
@@ -8,7 +8,11 @@ processes, keys, sizes, QoS and rate with no law, no validation, no authenticati
 
 Hosted rows run `swarm run --agents-per-process M` (`swarm agent --ids LO-HI`): the agents of a block exchange
 one batched message per process and tick, so they have no one-process-per-agent baseline; their figures are
-absolute. The control rate is 20 Hz throughout (dt = 0.05 s), the ring graph of `tc-biinvariant-so3-ring`.
+absolute. The control rate is 20 Hz throughout (dt = 0.05 s), the ring graph of `tc-biinvariant-so3-ring`; the
+10,000-agent rows (four blocks of 2,500, recording on; the full suite only, or named in LIESWARM_BENCH_SCALE_ONLY:
+hosted-10000-4-se3-random, hosted-10000-4-so3-ring) also run SE(3) Theorem 1 on a sparse random digraph. Hosted
+rows add the end of the run (done → exit, trajectory.npz, the recording, `swarm check`) and each role's peak
+resident set (VmHWM).
 """
 
 from __future__ import annotations
@@ -34,11 +38,33 @@ _SCENARIO = "tc-biinvariant-so3-ring"
 _DT_S = 0.05  # 20 Hz
 
 
-def _sc(n: int, duration_s: float):
+# 10,000 agents in four hosted blocks of 2,500, 20 Hz, recording on: (tag, scenario, graph overrides, what)
+_LARGE_N, _LARGE_BLOCKS = 10_000, 4
+_LARGE = (
+    ("se3-random", "tc-general-se3-ring", {"kind": "random", "p": 4 / (_LARGE_N - 1)},
+     "SE(3) Theorem 1, sparse random digraph (mean in-degree 4)"),
+    ("so3-ring", _SCENARIO, {}, "SO(3) Theorem 2 (tc_biinvariant), ring"),
+)
+
+
+def _sc(n: int, duration_s: float, name: str = _SCENARIO, graph: dict | None = None):
     import msgspec
 
-    sc = _scenario(_SCENARIO, n_agents=n, duration_s=duration_s, startup_timeout_s=600.0)
+    sc = _scenario(name, n_agents=n, duration_s=duration_s, startup_timeout_s=600.0)
+    if graph:
+        sc = msgspec.structs.replace(sc, graph=msgspec.structs.replace(sc.graph, **graph))
     return msgspec.structs.replace(sc, dt_s=_DT_S)
+
+
+def _peak_rss(res) -> dict:
+    """Each process's peak resident set (VmHWM from /proc, read at every sample), by role: the largest agent
+    process's."""
+    by_role: dict[str, int] = {}
+    for pid, kb in res.launch.peak_rss_kb.items():
+        role = res.launch.roles.get(pid, "other")
+        by_role[role] = max(by_role.get(role, 0), kb)
+    return {f"peak RSS {role} [MB]": _r(by_role[role] / 1e3, 0) for role in ("coordinator", "world", "agent")
+            if role in by_role}
 
 
 def _row(kind: str, n: int, processes: int, res, base=None) -> dict:
@@ -119,7 +145,20 @@ def run(quick: bool) -> list[dict]:
                 sc, tmp, f"hosted-{n}-{p}", extra=("--agents-per-process", str(per), "--no-ghost"),
                 n_processes=p + 2, grace_s=600.0), failed)  # the end of a large run: report, recording
             if res is not None:
-                rows.append(_row(f"hosted, {per} agents per process", n, processes + 2, res) | _outputs(res, tmp))
+                rows.append(_row(f"hosted, {per} agents per process", n, processes + 2, res) | _outputs(res, tmp)
+                            | _peak_rss(res))
+        for tag, name, graph, what in _LARGE:
+            full_tag = f"hosted-{_LARGE_N}-{_LARGE_BLOCKS}-{tag}"
+            if not (wanted(full_tag) if only else not quick):  # minutes each: the full suite, or asked for by tag
+                continue
+            sc = _sc(_LARGE_N, 10.0, name, graph)
+            per = _LARGE_N // _LARGE_BLOCKS
+            res = _attempt(f"hosted N={_LARGE_N} {tag}", lambda sc=sc, t=full_tag, per=per: _run_lieswarm(
+                sc, tmp, t, extra=("--agents-per-process", str(per), "--no-ghost"), n_processes=_LARGE_BLOCKS + 2,
+                grace_s=900.0), failed)
+            if res is not None:
+                rows.append(_row(f"hosted, {per} agents per process: {what}", _LARGE_N, _LARGE_BLOCKS + 2, res)
+                            | _outputs(res, tmp) | _peak_rss(res))
     finally:
         if keep:
             rows.append({"mode": "run directories", "N": None, "notes": f"kept in {tmp}"})
