@@ -18,7 +18,6 @@ loop; the loop alone calls the controller. Realtime puts go through an outbox th
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 
@@ -468,10 +467,13 @@ class AgentNode(Node):
         self._outbox = None
 
     def report_counters(self, extra: dict | None = None) -> None:
-        """A single agent reports as `agent/K`; a block's agents each as `agent/K`, and the block as itself."""
+        """A single agent reports as `agent/K`; a block as itself, in one event that carries each of its agents'
+        report as `agent/K` (`per_agent`: the collector files each under its agent), not an event per agent:
+        thousands of them at the end of a run arrived after the coordinator had stopped waiting."""
         ctrl = self.ctrl
         self.counters.update(ctrl.counters)
         latency = ctrl.latencies_ms[:]
+        per_agent = {}
         for i, k in enumerate(self.ids.tolist()):
             report = ctrl.agent_report(k)
             report["counters"]["states sent"] = int(self._sent[i])
@@ -483,9 +485,8 @@ class AgentNode(Node):
                 return
             if k in ctrl.gone:
                 continue
-            body = {"counters": report["counters"], "links": report["links"], "host": self.block}
-            self.event("counters", json.dumps(body), source=f"agent/{k}")
-        super().report_counters({"agents": self.block, "latency_ms": latency, **(extra or {})})
+            per_agent[f"agent/{k}"] = {"counters": report["counters"], "links": report["links"], "host": self.block}
+        super().report_counters({"agents": self.block, "latency_ms": latency, **(extra or {}), "per_agent": per_agent})
 
     def close(self) -> None:
         self._close_outbox()

@@ -214,9 +214,15 @@ class Collector:
         with self.lock:
             if kind == "counters":
                 try:
-                    self.counters[source] = json.loads(text)
+                    body = json.loads(text)
                 except ValueError:
-                    self.counters[source] = {"unreadable": text}
+                    body = {"unreadable": text}
+                # a host's event carries its agents' reports: each filed as the agent's own (agent/K)
+                per_agent = body.pop("per_agent", None) if isinstance(body, dict) else None
+                if isinstance(per_agent, dict):
+                    self.counters.update({k: v for k, v in per_agent.items() if isinstance(k, str)
+                                          and k.startswith("agent/") and isinstance(v, dict)})
+                self.counters[source] = body
                 return
             self.events.append({"wall_s": round(wall, 4), "t_s": t_s, "source": source, "kind": kind, "text": text})
         if kind not in ("done",):

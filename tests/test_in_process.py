@@ -265,11 +265,14 @@ def test_kill_through_the_fault_desk_of_a_separate_and_of_a_hosted_agent(live):
     assert not tr.alive[-1, 5] and not tr.alive[-1, 1] and tr.alive[-1].sum() == 4
     desk = [e["text"] for e in summary["events"] if e["source"] == "coordinator" and e["kind"] == "fault"]
     assert desk == ["kill agent 5", "kill agent 1"]
-    # the host drops agent 1 at a tick, as if its robot had died; both tokens go
+    # the host drops agent 1 at a tick, as if its robot had died; no token names it any more
     left = [e["text"] for e in summary["events"] if e["source"] == "agent/1" and e["kind"] == "left"]
     assert len(left) == 1 and left[0].startswith("killed (swarm kill) at tick "), summary["events"]
     lost = {e["source"] for e in summary["events"] if e["kind"] == "lost"}
     assert lost == {"agent/1", "agent/5"}
+    # the host's one counters event carries its agents' own reports, filed under each agent
+    assert summary["counters_missing"] == [] and "per_agent" not in summary["counters"]["host/0-3"]
+    assert all(summary["counters"][f"agent/{k}"]["states sent"] > 0 for k in (0, 2, 3))
 
 
 def test_a_hosted_block_that_dies_is_lost_as_its_agents_in_one_event(live, tmp_path):
