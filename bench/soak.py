@@ -4,9 +4,9 @@ that the channel model did not decide, the recording stays readable. A benchmark
 At 20 Hz, not the 50 Hz of the runtime suite: 20 agent processes at 50 Hz saturate this 2-core machine (a sixth
 of the agents' periods missed their deadline, the world fell behind and re-based its schedule, and the swarm did
 not coordinate in 10 minutes), and a soak measures what a run costs over time, not how an overloaded host copes.
-`SOAK_RATE_HZ` in the environment overrides it.
+`SOAK_RATE_HZ` in the environment overrides it, and `SOAK_DURATION_S` the duration (a shorter look at the slope).
 
-Memory is sampled every 2 s per process from /proc. Warm-up ends a minute into the run (a quarter of a quick
+Memory is sampled every 2 s per process from /proc. Warm-up ends a minute into the run (a quarter of a shorter
 one). The ghost — the reference run of the same scenario, computed by a child process at start — is logged into
 the recording once, when it is done: a step in the coordinator's memory, shown on its own; the slope is the
 least-squares fit of RSS from the later of warm-up and that step to the world's last tick. What the coordinator
@@ -93,8 +93,8 @@ def _slope_mb_per_min(series: list[tuple[float, int]]) -> float | None:
 
 
 def run(quick: bool) -> list[dict]:
-    duration_s = 40.0 if quick else 600.0
-    warm_s = 0.25 * duration_s if quick else 60.0
+    duration_s = float(os.environ.get("SOAK_DURATION_S", 40.0 if quick else 600.0))
+    warm_s = min(60.0, 0.25 * duration_s)
     sc = load_scenario("tc-biinvariant-so3-ring", n_agents=N_AGENTS, duration_s=duration_s, dt_s=1.0 / RATE_HZ)
     sc = msgspec.structs.replace(sc, graph=GraphSpec(kind="ring"),
                                  channel=ChannelSpec(burst=BurstSpec(p_enter=0.05, p_exit=0.2)))
