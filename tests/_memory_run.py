@@ -60,7 +60,9 @@ def run_in_memory(sc: Scenario, *, blocks: list[range], clock: str = "lockstep",
             return
         if msg.kind == "counters":
             with lock:
-                got["counters"][msg.source] = json.loads(msg.text)
+                body = json.loads(msg.text)
+                got["counters"] |= body.pop("per_agent", {})  # a host's event carries its agents' reports
+                got["counters"][msg.source] = body
                 lock.notify_all()
         if msg.kind in ("done", "stall"):
             got.setdefault("end", f"{msg.source}: {msg.kind}: {msg.text}")
