@@ -79,16 +79,18 @@ def test_trajectory_npz_holds_the_edge_list_and_reads_the_dense_format_too(tmp_p
         _traj(a)
 
 
-def test_the_collectors_edges_of_a_tick_are_each_agents_newest_admitted_command():
+@pytest.mark.parametrize("in_files", [False, True])
+def test_the_collectors_edges_of_a_tick_are_each_agents_newest_admitted_command(tmp_path, in_files):
     """Commands for one tick in parts (blocks, repeats): an agent's row is the newest command naming it, as the
-    dense a[t, k, :] = 0 then a[t, k, j] = 1 of each command had it."""
+    dense a[t, k, :] = 0 then a[t, k, j] = 1 of each command had it; ticks settled into the spill file in between
+    (then reopened by a late command) answer the same."""
     import numpy as np
 
-    from coordinator._collector import _TickEdges
+    from coordinator._spill import SpillArrays, SpillEdges
 
     rng = np.random.default_rng(7)
     n, T = 12, 5
-    store = _TickEdges(n)
+    store = SpillEdges(n, T, SpillArrays(tmp_path if in_files else None))
     dense = np.zeros((T, n, n), dtype=np.uint8)
     for _ in range(40):
         t = int(rng.integers(T))
@@ -100,6 +102,8 @@ def test_the_collectors_edges_of_a_tick_are_each_agents_newest_admitted_command(
         dense[t, edges[:, 0], edges[:, 1]] = 1
         if rng.random() < 0.3:  # read in between: a merged tick takes later commands as well
             np.testing.assert_array_equal(store.of(np.arange(T)).dense(), dense)
+        if rng.random() < 0.2:  # settled into the file; a later command for such a tick reopens it
+            store.settle(int(rng.integers(T + 1)))
     np.testing.assert_array_equal(store.of(np.arange(T)).dense(), dense)
     np.testing.assert_array_equal(store.of(np.array([3, 1])).dense(), dense[[3, 1]])
 
