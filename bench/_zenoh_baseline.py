@@ -153,8 +153,9 @@ class _World(_Proc):
                 xi.extend(np.frombuffer(got[0].xi, dtype="<f8").tolist())
                 for j in np.frombuffer(got[0].used, dtype="<i4").tolist():
                     edges += (k, j)
-            tick = WorldTick(v=V, tick=self.ticks, t_s=t_s, g=tuple(x for gk in self.g for x in gk), xi=tuple(xi),
-                             alive=tuple(range(n)), edges=tuple(edges))
+            tick = WorldTick(v=V, tick=self.ticks, t_s=t_s, g=np.asarray(self.g, dtype="<f8").tobytes(),
+                             xi=np.asarray(xi, dtype="<f8").tobytes(), alive=np.arange(n, dtype="<i4").tobytes(),
+                             edges=np.asarray(edges, dtype="<i4").tobytes())
             self._tick_pub.put(self.encoder.encode(tick))
             self.ticks += 1
             delay = start + self.ticks * period - time.monotonic()

@@ -134,19 +134,19 @@ class Collector:
         msg = self.node.channels["tick"].decode(payload, key=key)
         if msg is None:
             return
-        t, n = msg.tick, self.sc.n_agents
+        t = msg.tick
         if t >= self.sc.n_steps:
             return
         with self.lock:
             self._note_tick(t)
             self.n_ticks += not self._have[t]
             self._have[t] = True
-            self._g[t] = np.asarray(msg.g).reshape(n, self.d, self.d)
-            self._xi[t] = np.asarray(msg.xi).reshape(n, self.n_alg)
+            self._g[t] = msg.g
+            self._xi[t] = msg.xi
             self._alive[t] = False
-            self._alive[t, list(msg.alive)] = True
+            self._alive[t, msg.alive] = True
             if self._sensed is not None:
-                s = np.asarray(msg.sensed, dtype=np.intp).reshape(-1, 2)
+                s = msg.sensed
                 self._sensed[t] = 0
                 self._sensed[t, s[:, 0], s[:, 1]] = 1
             self.latest_tick = max(self.latest_tick, t)

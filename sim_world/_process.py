@@ -30,7 +30,7 @@ from swarm.node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.text import agents_text
 from swarm.ticks import steps_ceil
-from swarm.wire import SCHEMA_VERSION, PoseRows, SensedRows, WorldTick, flat, format_block, parse_block
+from swarm.wire import PoseRows, SensedRows, TruthRows, format_block, parse_block
 from topology import SensorModel, build_schedule, frame_offsets
 
 __all__ = ["WorldProcess", "run_world"]
@@ -74,7 +74,7 @@ class WorldProcess(Node):
         self.schedule = build_schedule(sc)
         self.sensor = SensorModel(sc, self.schedule.union()) if sc.sensing.mode == "relative" else None
         self.frames = frame_offsets(sc)
-        self._sensed_pairs: tuple[int, ...] = ()  # relative sensing: the tick's sensed pairs (k, j), flattened
+        self._sensed_pairs = np.zeros((0, 2), dtype=np.int64)  # relative sensing: the tick's sensed pairs (k, j)
         self._blocks: set[tuple[int, int]] = set()  # before the session: liveliness callbacks start with it
         self._block_pubs: dict[tuple[int, int], tuple[str, Publisher]] = {}  # block → (key, publisher)
         super().__init__(sc, role="world", index=0, run_id=run_id, bus=bus, secret=secret)
@@ -153,7 +153,7 @@ class WorldProcess(Node):
         sensed = None
         if self.sensor is not None:
             sensed = self.sensor.sense(self.g, self.tick, receivers=np.array(sorted(alive), dtype=np.intp))
-            self._sensed_pairs = tuple(sensed.edges[:, ::-1].ravel().tolist())  # (k, j), for the truth feed
+            self._sensed_pairs = sensed.edges[:, ::-1]  # (k, j), for the truth feed
         for lo, hi in blocks:
             ids = np.array([k for k in range(lo, hi + 1) if k in alive], dtype=np.intp)
             if not len(ids):
@@ -185,9 +185,7 @@ class WorldProcess(Node):
     def _advance(self, xi: np.ndarray, alive: set[int], edges: np.ndarray) -> None:
         """Publish the tick's truth (`edges`: (E, 2) (k, j), by k) and integrate it."""
         n = self.n
-        tick = WorldTick(v=SCHEMA_VERSION, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g),
-                         xi=flat(xi), alive=tuple(sorted(alive)), edges=tuple(edges.ravel().tolist()),
-                         sensed=self._sensed_pairs)
+        tick = TruthRows(self.tick, self.tick * self.scenario.dt_s, self.g, xi, _ids(alive), edges, self._sensed_pairs)
         self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         # An agent that is gone does not move: its row keeps its last pose.
         moving = np.zeros(n, dtype=bool)

@@ -42,6 +42,7 @@ __all__ = [
     "SensedRows",
     "StateRows",
     "States",
+    "TruthRows",
     "WorldTick",
     "channels_for",
     "flat",
@@ -52,7 +53,8 @@ __all__ = [
     "run_secret",
 ]
 
-SCHEMA_VERSION = 3  # 3: one message kind per flow (Poses, States, Cmds), rows as arrays in bytes; block keys
+SCHEMA_VERSION = 4  # 3: one message kind per flow (Poses, States, Cmds), rows as arrays in bytes; block keys.
+# 4: the world's tick (WorldTick) carries its rows as arrays in bytes too
 TAG_BYTES = 16
 SECRET_ENV = "LIESWARM_SECRET"
 
@@ -64,18 +66,19 @@ class _Msg(msgspec.Struct, frozen=True, tag=True, array_like=True, forbid_unknow
 
 
 class WorldTick(_Msg, tag="tick"):
-    """World → recorder: the truth of one tick, batched (one message per tick, not one per agent)."""
+    """World → recorder: the truth of one tick, batched (one message per tick, not one per agent), its rows as
+    little-endian arrays in bytes (as tuples, 10,000 agents took 90 ms a tick to decode)."""
 
     tick: int
     t_s: float
-    g: Floats  # N·d·d
-    xi: Floats  # N·n: applied over [tick, tick + 1)
-    alive: tuple[int, ...]  # agents integrated this tick
-    # the delivered edges, flattened (k, j) pairs: j's state reached k's command. Sparse: N·N entries per tick
+    g: bytes  # float64 (N, d, d)
+    xi: bytes  # float64 (N, n): applied over [tick, tick + 1)
+    alive: bytes  # int32 (A,), increasing: the agents integrated this tick
+    # the delivered edges, int32 (E, 2) (k, j) pairs: j's state reached k's command. Sparse: N·N entries per tick
     # would be a megabyte at N = 1,000.
-    edges: tuple[int, ...]
-    # relative sensing: the pairs sensed at the tick, flattened (k, j): k's sensors reported j (empty otherwise)
-    sensed: tuple[int, ...] = ()
+    edges: bytes
+    # relative sensing: the pairs sensed at the tick, int32 (S, 2) (k, j): k's sensors reported j (empty otherwise)
+    sensed: bytes = b""
 
 
 # -- the per-agent flows, one message kind each: world → block (`Poses`), block → out-neighbours (`States`), block →
@@ -139,6 +142,22 @@ def _i64(a) -> bytes:
 
 def _f64(a) -> bytes:
     return np.asarray(a, dtype="<f8").tobytes()
+
+
+class TruthRows(msgspec.Struct, frozen=True):
+    """A `WorldTick` as arrays."""
+
+    tick: int
+    t_s: float
+    g: np.ndarray  # (N, d, d)
+    xi: np.ndarray  # (N, n)
+    alive: np.ndarray  # (A,) increasing
+    edges: np.ndarray  # (E, 2) (k, j)
+    sensed: np.ndarray  # (S, 2) (k, j)
+
+    def to_msg(self) -> WorldTick:
+        return WorldTick(v=SCHEMA_VERSION, tick=int(self.tick), t_s=float(self.t_s), g=_f64(self.g), xi=_f64(self.xi),
+                         alive=_i32(self.alive), edges=_i32(self.edges), sensed=_i32(self.sensed))
 
 
 class PoseRows(msgspec.Struct, frozen=True):
@@ -743,14 +762,33 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
             return "counter beyond the run"
         return counters(msg.tick) or CmdRows(msg.tick, msg.seq, agents, xi, used_count, used)
 
-    def edges_ok(msg) -> str | None:
+    def truth_rows(msg: WorldTick, _block) -> TruthRows | str:
+        n_all = n_agents or 0
+        if len(msg.g) != 8 * n_all * d2:
+            return "g length"
+        if len(msg.xi) != 8 * n_all * algebra_dim:
+            return "xi length"
+        bad = finite((msg.g, msg.xi), ("g", "xi"))
+        if bad:
+            return bad
+        if not math.isfinite(msg.t_s):
+            return "t_s non-finite"
+        alive = ids(msg.alive, None)
+        if isinstance(alive, str):
+            return f"alive: {alive}"
+        pairs = []
         for name in ("edges", "sensed"):
-            e = getattr(msg, name)
-            if len(e) % 2:
+            buf = getattr(msg, name)
+            if len(buf) % 8:
                 return f"{name} length"
-            if e and not (0 <= min(e) and max(e) < n_agents):
+            e = np.frombuffer(buf, dtype="<i4").reshape(-1, 2)
+            if len(e) and not (0 <= e.min() and e.max() < n_all):
                 return "neighbour id"
-        return None
+            pairs.append(e.astype(np.intp))
+        return counters(msg.tick) or TruthRows(msg.tick, msg.t_s,
+                                               np.frombuffer(msg.g, dtype="<f8").reshape(n_all, d, d),
+                                               np.frombuffer(msg.xi, dtype="<f8").reshape(n_all, algebra_dim),
+                                               alive, *pairs)
 
     def links_ok(msg) -> str | None:
         # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver
@@ -778,7 +816,7 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
         "states": Channel(States, n_agents=n_agents, check=None if relative else poses_ok, secret=secret,
                           max_tick=last, key_block=2, rows=state_rows),
         "cmds": Channel(Cmds, n_agents=n_agents, secret=secret, max_tick=last, key_block=2, rows=cmd_rows),
-        "tick": Channel(WorldTick, {"g": n_agents * d2, "xi": n_agents * algebra_dim}, None, edges_ok, secret, last),
+        "tick": Channel(WorldTick, n_agents=n_agents, secret=secret, max_tick=last, rows=truth_rows),
         "links": Channel(LinkStats, n_agents=n_agents, check=links_ok, secret=secret, per_agent={}, max_tick=last,
                          key_block=1),  # links/<block>
         "control": Channel(Control, secret=secret),

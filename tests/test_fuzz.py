@@ -105,11 +105,15 @@ def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, 
                     9: Fault(v=V, action="fail", edge=(0, 1), for_s=bad), 10: Fault(v=V, action="link", edge=(0, 1),
                                                                                     loss=2.0)}
     elif channel == "tick":
-        variants = {k: WorldTick(v=V, tick=3, t_s=0.0, g=(bad,) * (9 * n_agents), xi=(0.0,) * (3 * n_agents),
-                                 alive=(), edges=()) for k in (5, 6, 7, 8)}
-        variants |= {9: WorldTick(v=V, tick=3, t_s=0.0, g=(0.0,), xi=(), alive=(), edges=()),
-                     10: WorldTick(v=V, tick=2**62, t_s=0.0, g=(0.0,) * (9 * n_agents), xi=(0.0,) * (3 * n_agents),
-                                   alive=(), edges=())}
+        g0, xi0 = np.zeros(9 * n_agents).tobytes(), np.zeros(3 * n_agents).tobytes()
+        variants = {k: WorldTick(v=V, tick=3, t_s=0.0, g=np.full(9 * n_agents, bad).tobytes(), xi=xi0, alive=b"",
+                                 edges=b"") for k in (5, 6)}
+        variants |= {7: WorldTick(v=V, tick=3, t_s=0.0, g=g0, xi=xi0, alive=np.array([2, 1], "<i4").tobytes(),
+                                  edges=b""),
+                     8: WorldTick(v=V, tick=3, t_s=0.0, g=g0, xi=xi0, alive=b"",
+                                  edges=np.array([0, 99], "<i4").tobytes()),
+                     9: WorldTick(v=V, tick=3, t_s=0.0, g=np.zeros(1).tobytes(), xi=b"", alive=b"", edges=b""),
+                     10: WorldTick(v=V, tick=2**62, t_s=0.0, g=g0, xi=xi0, alive=b"", edges=b"")}
     elif channel == "run":
         variants = {k: Control(v=V + 1, command="stop", t_wall_ns=0) for k in range(5, 11)}  # a future schema
     else:
