@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator._spill import SpillArrays
+from coordinator._spill import SpillArrays, SpillEdges
 from swarm.node import Node
 from swarm.report import target_error
 from swarm.scenario import Scenario, initial_state
+from swarm.text import agents_text
 from swarm.ticks import steps_ceil
 from swarm.trajectory import DeliveredEdges, Trajectory
 
@@ -65,37 +66,9 @@ def carry_aux(aux: np.ndarray, alive: np.ndarray, before: np.ndarray | None) -> 
     return aux, last
 
 
-class _TickEdges:
-    """The delivered edges of each tick, as the commands bring them (under the collector's lock)."""
-
-    def __init__(self, n_agents: int) -> None:
-        self.n = n_agents
-        self._parts: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}  # tick → [(agents, edges (E, 2) k, j)]
-
-    def add(self, tick: int, agents: np.ndarray, edges: np.ndarray) -> None:
-        if len(agents):
-            self._parts.setdefault(tick, []).append((np.asarray(agents, dtype=np.int32),
-                                                     np.asarray(edges, dtype=np.int32).reshape(-1, 2)))
-
-    def _tick(self, tick: int) -> np.ndarray:
-        parts = self._parts.get(tick)
-        if not parts:
-            return np.zeros((0, 2), dtype=np.int32)
-        if len(parts) > 1:  # newest first: an agent's row is the newest command's that names it; merged once
-            taken = np.zeros(self.n, dtype=bool)
-            keep = []
-            for agents, e in reversed(parts):
-                keep.append(e[~taken[e[:, 0]]])
-                taken[agents] = True
-            parts[:] = [(np.flatnonzero(taken).astype(np.int32), np.concatenate(keep[::-1]))]
-        return parts[0][1]
-
-    def of(self, ticks: np.ndarray) -> DeliveredEdges:
-        ticks = np.asarray(ticks, dtype=np.int64)
-        per = [self._tick(int(t)) for t in ticks.tolist()]
-        e = np.concatenate(per) if per else np.zeros((0, 2), dtype=np.int32)
-        rows = np.repeat(np.arange(len(ticks)), [len(p) for p in per])
-        return DeliveredEdges.from_coo(rows, e[:, 0], e[:, 1], n_samples=len(ticks), n_agents=self.n)
+def _agents_source(ids: list[int]) -> str:
+    """An event's source for some agents: `agent/K` for one, `agents 0–2499` (swarm.text.agents_text) for more."""
+    return f"agent/{ids[0]}" if len(ids) == 1 else agents_text(ids)
 
 
 class Collector:
@@ -120,9 +93,10 @@ class Collector:
         self._xi = zeros((T, n, self.n_alg), np.float64)
         self._alive = zeros((T, n), bool)
         self._aux = self._spill.full((T, n, self.m), np.nan, np.float64)
-        # the delivered graph, O(E) a tick and in memory (8 bytes an edge): each tick's admitted commands as (their
-        # agents, their edges k ⇐ j) in the order they came; a later command of an agent for the tick replaces its row
-        self._edges = _TickEdges(n)
+        # the delivered graph, O(E) a tick (8 bytes an edge): each tick's admitted commands as (their agents, their
+        # edges k ⇐ j) in the order they came, a later command of an agent for the tick replacing its row; the ticks
+        # the run has moved past merged into a file (coordinator/_spill.py SpillEdges)
+        self._edges = SpillEdges(n, T, self._spill)
         # relative sensing: s[t, k, j] = 1 when k's sensors reported j at tick t (the world's truth feed says)
         self._sensed = zeros((T, n, n), np.uint8) if sc.sensing.mode == "relative" else None
         # when each tick came, whose state and command for it came, and how late each state reached us
@@ -160,19 +134,19 @@ class Collector:
         msg = self.node.channels["tick"].decode(payload, key=key)
         if msg is None:
             return
-        t, n = msg.tick, self.sc.n_agents
+        t = msg.tick
         if t >= self.sc.n_steps:
             return
         with self.lock:
             self._note_tick(t)
             self.n_ticks += not self._have[t]
             self._have[t] = True
-            self._g[t] = np.asarray(msg.g).reshape(n, self.d, self.d)
-            self._xi[t] = np.asarray(msg.xi).reshape(n, self.n_alg)
+            self._g[t] = msg.g
+            self._xi[t] = msg.xi
             self._alive[t] = False
-            self._alive[t, list(msg.alive)] = True
+            self._alive[t, msg.alive] = True
             if self._sensed is not None:
-                s = np.asarray(msg.sensed, dtype=np.intp).reshape(-1, 2)
+                s = msg.sensed
                 self._sensed[t] = 0
                 self._sensed[t, s[:, 0], s[:, 1]] = 1
             self.latest_tick = max(self.latest_tick, t)
@@ -240,35 +214,48 @@ class Collector:
         with self.lock:
             if kind == "counters":
                 try:
-                    self.counters[source] = json.loads(text)
+                    body = json.loads(text)
                 except ValueError:
-                    self.counters[source] = {"unreadable": text}
+                    body = {"unreadable": text}
+                # a host's event carries its agents' reports: each filed as the agent's own (agent/K)
+                per_agent = body.pop("per_agent", None) if isinstance(body, dict) else None
+                if isinstance(per_agent, dict):
+                    self.counters.update({k: v for k, v in per_agent.items() if isinstance(k, str)
+                                          and k.startswith("agent/") and isinstance(v, dict)})
+                self.counters[source] = body
                 return
             self.events.append({"wall_s": round(wall, 4), "t_s": t_s, "source": source, "kind": kind, "text": text})
         if kind not in ("done",):
             self.echo(f"[{wall:7.2f} s] {source}: {kind}: {text}")
 
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        """Agents whose token came back rejoined, agents no token names any more are lost: one event for all the
+        agents of one token change (a hosted block's: `agents 0–2499`), `agent/K` for one."""
+        if self.node.stopped.is_set():
+            return
+        back = [k for k in joined.tolist() if k in self.lost]
+        gone = [k for k in left.tolist() if k not in self.lost]
+        self.lost.difference_update(back)
+        self.lost.update(gone)
+        self.ever_lost.update(gone)
+        if back:
+            self.record(_agents_source(back), "rejoined", "liveliness token back", t_s=self.latest_t())
+        if gone:
+            self.record(_agents_source(gone), "lost", "liveliness token gone (process died or disconnected)",
+                        t_s=self.latest_t())
+
     def on_liveliness(self, key: str, alive: bool) -> None:
         keys = self.node.keys
-        if key.startswith(keys.alive("agent", "")):
-            k = keys.last_segment_int(key)
-            if k is None or self.node.stopped.is_set():
-                return
-            if alive and k in self.lost:
-                self.lost.discard(k)
-                self.record(f"agent/{k}", "rejoined", "liveliness token back", t_s=self.latest_t())
-            elif not alive and k not in self.lost:
-                self.lost.add(k)
-                self.ever_lost.add(k)
-                self.record(f"agent/{k}", "lost", "liveliness token gone (process died or disconnected)",
-                            t_s=self.latest_t())
-        elif key == keys.alive("world") and not alive and not self.node.stopped.is_set():
+        if key == keys.alive("world") and not alive and not self.node.stopped.is_set():
             self.record("world", "lost", "liveliness token gone")
             self.world_lost.set()
 
     def release_settled(self) -> None:
         """Rows well behind the newest tick leave resident memory (they stay in the spill files)."""
-        self._spill.release(self.latest_tick - self._resident_ticks)
+        before = self.latest_tick - self._resident_ticks
+        self._spill.release(before)
+        with self.lock:
+            self._edges.settle(before)
 
     def ticking_s(self) -> float:
         """Wall seconds from the start to the last tick heard (0 without a tick)."""
@@ -287,10 +274,14 @@ class Collector:
     def current_error(self) -> tuple[str, float] | None:
         """For the status line; a large swarm's errors (O(N) each) are recomputed less often, not every 0.1 s."""
         n = self.sc.n_agents
-        every_s = 0.1 * max(1, math.ceil(n / 200))
+        # and never more than a tenth of a core: the exact error is O(N²) at worst (3 s a call at 10,000 SE(3)
+        # agents far from coordination), and its thread is the one the run's callbacks share the GIL with
+        every_s = max(0.1 * max(1, math.ceil(n / 200)), 10 * getattr(self, "_err_cost_s", 0.0))
         now = time.monotonic()
         if now - getattr(self, "_err_at", -math.inf) >= every_s:
-            self._err, self._err_at = self._current_error(), now
+            self._err = self._current_error()
+            self._err_at = time.monotonic()
+            self._err_cost_s = self._err_at - now
         return self._err
 
     def _current_error(self) -> tuple[str, float] | None:

@@ -23,19 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_world._commands import CommandTable
 from sim_world._dynamics import world_step
 from swarm.bus import Bus, Publisher
 from swarm.node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.text import agents_text
 from swarm.ticks import steps_ceil
-from swarm.wire import SCHEMA_VERSION, PoseRows, SensedRows, WorldTick, flat, format_block, parse_block
+from swarm.wire import PoseRows, SensedRows, TruthRows, format_block, parse_block
 from topology import SensorModel, build_schedule, frame_offsets
 
 __all__ = ["WorldProcess", "run_world"]
 
 _CHECKPOINT_EVERY_S = 0.2
 _REBASE_AFTER_PERIODS = 5
+
+
+def _ids(agents: set[int]) -> np.ndarray:
+    """A set of agents as an increasing array."""
+    return np.sort(np.fromiter(agents, dtype=np.int64, count=len(agents)))
 
 
 class WorldProcess(Node):
@@ -47,9 +53,9 @@ class WorldProcess(Node):
         n = sc.n_agents
         self.n = n
         self._cond = threading.Condition()
-        # per agent: (tick, seq, ξ, used) of its command; realtime also the monotonic time it was received
-        self._cmds: dict[int, tuple] = {}  # lockstep: this tick's commands
-        self._latest: dict[int, tuple[tuple, float]] = {}  # realtime: (command, monotonic receive time)
+        # per agent: the tick, seq, ξ, sources and receive time of its command (lockstep: this tick's; realtime:
+        # its latest), under _cond
+        self._cmds = CommandTable(n, sc.lie_group().dim)
         self._alive = set(range(n))
         self._joined: set[int] = set()
         self.tick = 0
@@ -68,7 +74,7 @@ class WorldProcess(Node):
         self.schedule = build_schedule(sc)
         self.sensor = SensorModel(sc, self.schedule.union()) if sc.sensing.mode == "relative" else None
         self.frames = frame_offsets(sc)
-        self._sensed_pairs: tuple[int, ...] = ()  # relative sensing: the tick's sensed pairs (k, j), flattened
+        self._sensed_pairs = np.zeros((0, 2), dtype=np.int64)  # relative sensing: the tick's sensed pairs (k, j)
         self._blocks: set[tuple[int, int]] = set()  # before the session: liveliness callbacks start with it
         self._block_pubs: dict[tuple[int, int], tuple[str, Publisher]] = {}  # block → (key, publisher)
         super().__init__(sc, role="world", index=0, run_id=run_id, bus=bus, secret=secret)
@@ -87,38 +93,33 @@ class WorldProcess(Node):
         rows = self.channels["cmds"].decode(payload, key=key)
         if rows is None or not len(rows.agents):
             return
-        admitted = self._act.admits(rows.xi).tolist()
-        used, counts = rows.used.tolist(), rows.used_count.tolist()
-        start = 0
-        for i, k in enumerate(rows.agents.tolist()):
-            sources, start = tuple(used[start:start + counts[i]]), start + counts[i]
-            if not admitted[i]:
-                self._reject_cmd(key, "outside actuation set C")
-                continue
-            self._accept(k, (rows.tick, rows.seq, rows.xi[i], sources), key)
-
-    def _accept(self, k: int, cmd: tuple, key: str) -> None:
-        tick, seq = cmd[0], cmd[1]
+        admitted = self._act.admits(rows.xi)
+        if not admitted.all():
+            self._reject_cmd(key, "outside actuation set C", int(np.count_nonzero(~admitted)))
+        take = np.flatnonzero(admitted)
+        agents, tick, seq = rows.agents[take], rows.tick, rows.seq
         with self._cond:
             if self.clock == "lockstep":
                 if tick != self.tick:
-                    self._reject_cmd(key, "not for the current tick")
+                    self._reject_cmd(key, "not for the current tick", len(take))
                     return
-                self._cmds[k] = cmd
                 self._cond.notify_all()  # only lockstep's tick waits for commands
             else:
                 if tick < self.tick - self._stale_ticks:
                     # computed from a pose long gone (an agent resuming from a stall works through its backlog)
-                    self._reject_cmd(key, "computed from a stale pose")
+                    self._reject_cmd(key, "computed from a stale pose", len(take))
                     return
-                prev = self._latest.get(k)
-                if prev is not None and seq <= prev[0][1]:
-                    self.counters["commands out of order"] += 1
-                    return
-                self._latest[k] = (cmd, time.monotonic())
+                newer = seq > self._cmds.seq[agents]
+                if not newer.all():
+                    self.counters["commands out of order"] += int(np.count_nonzero(~newer))
+                    take, agents = take[newer], agents[newer]
+            # a later command of an agent for the tick replaces its row
+            self._cmds.put(agents, rows.xi[take], rows.used_start[take], rows.used_count[take], rows.used,
+                           tick=tick, seq=seq, at_s=time.monotonic())
 
-    def _reject_cmd(self, key: str, reason: str) -> None:
-        self.channels["cmds"].rejected[(key, reason)] += 1
+    def _reject_cmd(self, key: str, reason: str, n: int = 1) -> None:
+        if n:
+            self.channels["cmds"].rejected[(key, reason)] += n
 
     def on_stop(self) -> None:
         with self._cond:
@@ -130,19 +131,20 @@ class WorldProcess(Node):
             if block is not None and block[1] < self.n:
                 with self._cond:
                     (self._blocks.add if alive else self._blocks.discard)(block)
-            return
-        if key.startswith(self.keys.alive("agent", "")):
-            k = self.keys.last_segment_int(key)
-            if k is None or not 0 <= k < self.n or k in self.schedule.scripted_kills():
-                return  # a scripted kill takes effect at its tick; the token's departure may race ahead of data
-            with self._cond:
-                if alive:
-                    self._alive.add(k)
-                    self._joined.add(k)
-                elif k in self._alive:
-                    self._alive.discard(k)
-                    self.counters["agents lost"] += 1
-                self._cond.notify_all()
+
+    def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
+        # a scripted kill takes effect at its tick; the token's departure may race ahead of data
+        scripted = self.schedule.scripted_kills()
+        came = [k for k in joined.tolist() if k not in scripted]
+        went = [k for k in left.tolist() if k not in scripted]
+        with self._cond:
+            self._alive.update(came)
+            self._joined.update(came)
+            if self.tick < self.scenario.n_steps and not self.stopped.is_set():
+                # while the run ticks: once the last tick is done, agents leave as the run stops
+                self.counters["agents lost"] += len(self._alive.intersection(went))
+            self._alive.difference_update(went)
+            self._cond.notify_all()
 
     # -- one tick ----------------------------------------------------------------------------------
     def _publish_poses(self, alive: set[int]) -> None:
@@ -153,7 +155,7 @@ class WorldProcess(Node):
         sensed = None
         if self.sensor is not None:
             sensed = self.sensor.sense(self.g, self.tick, receivers=np.array(sorted(alive), dtype=np.intp))
-            self._sensed_pairs = tuple(sensed.edges[:, ::-1].ravel().tolist())  # (k, j), for the truth feed
+            self._sensed_pairs = sensed.edges[:, ::-1]  # (k, j), for the truth feed
         for lo, hi in blocks:
             ids = np.array([k for k in range(lo, hi + 1) if k in alive], dtype=np.intp)
             if not len(ids):
@@ -182,11 +184,10 @@ class WorldProcess(Node):
         rows = rows.astype(np.intp)
         return SensedRows(self.tick, t_s, ids, stop - start, sensed.edges[rows, 0], sensed.lam[rows])
 
-    def _advance(self, xi: np.ndarray, alive: set[int], used: dict[int, tuple[int, ...]]) -> None:
+    def _advance(self, xi: np.ndarray, alive: set[int], edges: np.ndarray) -> None:
+        """Publish the tick's truth (`edges`: (E, 2) (k, j), by k) and integrate it."""
         n = self.n
-        edges = tuple(x for k in sorted(used) for j in used[k] for x in (k, j))
-        tick = WorldTick(v=SCHEMA_VERSION, tick=self.tick, t_s=self.tick * self.scenario.dt_s, g=flat(self.g),
-                         xi=flat(xi), alive=tuple(sorted(alive)), edges=edges, sensed=self._sensed_pairs)
+        tick = TruthRows(self.tick, self.tick * self.scenario.dt_s, self.g, xi, _ids(alive), edges, self._sensed_pairs)
         self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         # An agent that is gone does not move: its row keeps its last pose.
         moving = np.zeros(n, dtype=bool)
@@ -215,22 +216,24 @@ class WorldProcess(Node):
                 alive = set(self._alive)
             self._publish_poses(alive)
             with self._cond:
-                ok = self._cond.wait_for(lambda: set(self._alive) <= set(self._cmds) or self.stopped.is_set(),
+                ok = self._cond.wait_for(lambda: self._cmds.have[_ids(self._alive)].all() or self.stopped.is_set(),
                                          timeout=stall)
                 if self.stopped.is_set():
                     return
                 if not ok:
-                    missing = sorted(set(self._alive) - set(self._cmds))
+                    ids = _ids(self._alive)
+                    missing = ids[~self._cmds.have[ids]]
                     self.counters["stalls"] += 1
                     self.event("stall", f"tick {self.tick}: no command from {agents_text(missing)} within {stall:g} s",
                                t_s=self.tick * sc.dt_s)
                     return
-                cmds, self._cmds = self._cmds, {}
-                alive = set(self._alive) & set(cmds)
-            xi = np.zeros((self.n, self.group.dim))
-            for k in alive:
-                xi[k] = cmds[k][2]
-            self._advance(xi, alive, {k: cmds[k][3] for k in alive})
+                ids = _ids(self._alive)
+                ids = ids[self._cmds.have[ids]]
+                xi = np.zeros((self.n, self.group.dim))
+                xi[ids] = self._cmds.xi[ids]
+                edges = self._cmds.edges(ids)
+                self._cmds.clear()
+            self._advance(xi, set(ids.tolist()), edges)
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run_realtime(self) -> None:
@@ -258,30 +261,26 @@ class WorldProcess(Node):
                     # far behind (a starved host): pace from now on instead of bursting to catch up
                     start = time.monotonic() - (self.tick + 1) * period
                     self.counters["schedule re-based"] += 1
-            with self._cond:
-                latest = dict(self._latest)
-            now = time.monotonic()
+            ids = _ids(alive)
             xi = np.array(rest, dtype=float)
-            used: dict[int, tuple[int, ...]] = {}
-            for k in alive:
-                got = latest.get(k)
-                if got is None or now - got[1] > hold:
-                    self.counters["stale command ticks"] += 1
-                    used[k] = ()
-                    continue
-                xi[k] = got[0][2]
-                used[k] = got[0][3]  # the applied command carries j's information into this tick
-            self._advance(xi, alive, used)
+            with self._cond:
+                fresh = self._cmds.have[ids] & (time.monotonic() - self._cmds.at_s[ids] <= hold)
+                self.counters["stale command ticks"] += int(np.count_nonzero(~fresh))
+                ids = ids[fresh]
+                xi[ids] = self._cmds.xi[ids]
+                edges = self._cmds.edges(ids)  # the applied command carries j's information into this tick
+            self._advance(xi, alive, edges)
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run(self) -> None:
-        peers = [self.keys.alive("coordinator")] + [self.agent_key(k) for k in range(self.n)]
+        agents = range(self.n)  # every agent named by an agent token (one per process)
         if self.resumed:
             # the run is under way: no start signal will come, and agents that died meanwhile stay gone
-            peers = [self.keys.alive("coordinator")]
+            agents = range(0)
             self.started.set()
             self.event("resumed", f"from checkpoint tick {self.tick}", t_s=self.tick * self.scenario.dt_s)
-        self.announce(peers=peers, timeout_s=self.scenario.runtime.startup_timeout_s)
+        self.announce(peers=[self.keys.alive("coordinator")], agents=agents,
+                      timeout_s=self.scenario.runtime.startup_timeout_s)
         self.started.wait()
         if not self.stopped.is_set():
             (self.run_realtime if self.clock == "realtime" else self.run_lockstep)()

@@ -18,11 +18,27 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory"]
+__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory", "unique_ints"]
 
 # `dense` refuses above this many T·N·N entries (1 GB of uint8): the edge list is the form that scales.
 DENSE_MAX_ENTRIES = 1_000_000_000
 _EDGE_KEYS = ("edge_sample", "edge_receiver", "edge_sender")
+
+
+
+COMPRESS_MAX_BYTES = 256_000_000  # a trajectory larger than this (its arrays' bytes) is written uncompressed
+
+
+def unique_ints(a) -> np.ndarray:
+    """The sorted distinct values of a 1-D integer array (np.unique's answer) by one sort: numpy's hash-based
+    np.unique (2.3 and later) takes 60× as long at millions of values (10 s for the 8 M edges of 10,000 agents)."""
+    s = np.sort(np.asarray(a).ravel())
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
 
 
 @dataclass(frozen=True)
@@ -50,7 +66,7 @@ class DeliveredEdges:
         if len(k) and (min(k.min(), j.min()) < 0 or max(k.max(), j.max()) >= n_agents):
             raise ValueError(f"edges: agent index out of range [0, {n_agents})")
         n = max(1, n_agents)
-        key = np.unique((row * n + k) * n + j)
+        key = unique_ints((row * n + k) * n + j)
         row, rest = np.divmod(key, n * n)
         k, j = np.divmod(rest, n)
         ptr = np.searchsorted(row, np.arange(n_samples + 1)).astype(np.int64)
@@ -225,12 +241,16 @@ class Trajectory:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         e = self.edges
-        np.savez_compressed(
-            path, t=self.t, g=self.g, xi=self.xi, aux=self.aux, edge_sample=e.row().astype(np.int32),
+        arrays = dict(
+            t=self.t, g=self.g, xi=self.xi, aux=self.aux, edge_sample=e.row().astype(np.int32),
             edge_receiver=e.receiver.astype(np.int32), edge_sender=e.sender.astype(np.int32),
             group=np.array(self.group), law=np.array(self.law), dt_s=np.array(self.dt_s),
             aux_labels=np.array(self.aux_labels, dtype=str), scenario=np.array(self.scenario_toml),
             alive=np.asarray(self.alive, dtype=bool))
+        # Deflating float64 poses gains ~30 % at ~15 MB/s: 40 s for the 540 MB of 10,000 agents over 10 s. Past
+        # COMPRESS_MAX_BYTES the file is stored (np.load reads both alike).
+        raw = sum(np.asarray(a).nbytes for a in arrays.values())
+        (np.savez if raw > COMPRESS_MAX_BYTES else np.savez_compressed)(path, **arrays)
         return path
 
     @classmethod

@@ -1,5 +1,6 @@
 """Key expressions and messages of a run (msgspec, msgpack, HMAC-signed), with strict counted decoding."""
 
+from swarm._liveness import AgentTokens, agent_token_ids, agents_of_token
 from swarm._wire import (
     SCHEMA_VERSION,
     SECRET_ENV,
@@ -19,6 +20,7 @@ from swarm._wire import (
     SensedRows,
     StateRows,
     States,
+    TruthRows,
     WorldTick,
     channels_for,
     flat,
@@ -32,6 +34,7 @@ from swarm._wire import (
 __all__ = [
     "SCHEMA_VERSION",
     "SECRET_ENV",
+    "AgentTokens",
     "AnyMsg",
     "Channel",
     "CmdRows",
@@ -48,7 +51,10 @@ __all__ = [
     "SensedRows",
     "StateRows",
     "States",
+    "TruthRows",
     "WorldTick",
+    "agent_token_ids",
+    "agents_of_token",
     "channels_for",
     "flat",
     "format_block",

@@ -43,7 +43,7 @@ from coordinator.recording._viewer import spawn_for_view
 from swarm.scenario import Scenario
 from swarm.text import agents_text
 from swarm.trajectory import Trajectory
-from swarm.wire import channels_for
+from swarm.wire import AgentTokens, channels_for
 
 __all__ = ["Recorder", "attach_recorder"]
 
@@ -118,6 +118,7 @@ class Recorder:
             bus.subscribe(keys.control("fault"), self._on_fault),
             bus.subscribe(keys.link_stats("*"), self._on_links),
         ]
+        self._agents = AgentTokens(keys.alive("agent", ""), sc.n_agents)
         self.watcher = bus.watch(keys.alive_all(), on_change=self._on_liveliness)
         self.thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self.thread.start()
@@ -158,12 +159,18 @@ class Recorder:
             self._queue(("fault", msg, None, self.collector.latest_tick))
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
-        parts = key.split("/")
-        role, who = (parts[-2], parts[-1]) if len(parts) >= 2 else ("", "")
-        if role not in ("agent", "world") or (role == "agent" and not who.isdigit()):
+        # an agent token names the agents of its process (swarm/_liveness.py); joins and losses heard together
+        # are said in one line a role (_say_alive)
+        moved = self._agents.update(key, alive)
+        if moved is not None:
+            changes = [("agent", ids, joined) for ids, joined in ((moved[0], True), (moved[1], False)) if len(ids)]
+        elif key == self.node.keys.alive("world"):
+            changes = [("world", [0], alive)]
+        else:
             return
-        if alive or not self.node.stopped.is_set():  # at the end everyone leaves: "world: done" already says so
-            self._queue(("alive", role, (int(who) if role == "agent" else 0, alive), self.collector.latest_tick))
+        for role, ids, joined in changes:
+            if joined or not self.node.stopped.is_set():  # at the end everyone leaves: "world: done" says so
+                self._queue(("alive", role, ([int(k) for k in ids], joined), self.collector.latest_tick))
 
     # -- the writer thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -207,13 +214,13 @@ class Recorder:
         if group is not None and (final or self.collector.latest_tick > group[0][1]):
             self._say_alive()
 
-    def _group_alive(self, role: str, who: int, joined: bool, heard_at: int) -> None:
+    def _group_alive(self, role: str, who: list[int], joined: bool, heard_at: int) -> None:
         key = (joined, heard_at)
         if self._alive_group is not None and self._alive_group[0] != key:
             self._say_alive()
         if self._alive_group is None:
             self._alive_group = (key, {})
-        self._alive_group[1].setdefault(role, []).append(who)
+        self._alive_group[1].setdefault(role, []).extend(who)
 
     def _say_alive(self) -> None:
         """A line per role for a group of joins or losses: "world joined", "agents 0–999 joined",
