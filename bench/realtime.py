@@ -56,8 +56,11 @@ def _scenario(name: str, t_ref: float | None, *, wait_periods: float) -> Scenari
 
 def _first_below(sc: Scenario, traj_path: Path) -> float | None:
     traj = Trajectory.load(traj_path)
-    e = error_series(sc, traj)[convergence_report(sc, traj).target]
-    below = np.nonzero(np.asarray(e) < sc.convergence.eps)[0]
+    e = np.asarray(error_series(sc, traj)[convergence_report(sc, traj).target])
+    # after the error was first at or above ε (some start at zero: a velocity error before the first command)
+    above = np.nonzero(~(e < sc.convergence.eps))[0]
+    below = np.nonzero(e < sc.convergence.eps)[0]
+    below = below[below > above[0]] if len(above) else below
     return float(traj.t[below[0]]) if len(below) else None
 
 
