@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm import _bounds as B
 from swarm import _metrics as M
 from swarm._scenario import Scenario
 from swarm._trajectory import Trajectory
@@ -42,36 +43,48 @@ def error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
     """Every error that applies to the scenario's law, one value per recorded sample (inf where a state that
     overflowed makes it so: a run allowed outside its step bound)."""
     with np.errstate(over="ignore", invalid="ignore"):
-        return _error_series(sc, traj)
+        return _error_series(sc, traj, bounded=False)
 
 
-def _error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
+def _error_series(sc: Scenario, traj: Trajectory, *, bounded: bool) -> dict[str, np.ndarray | M.BoundedSeries]:
+    """The errors of `error_series`; with ``bounded`` the pairwise maxima over the agents (the diameters, E_LIC, the
+    SO(3)/Rⁿ formation error) are `BoundedSeries`, which give the same floats at the samples they are asked for."""
     G = sc.lie_group()
     law = sc.build_law()
     L = sc.convergence.length_scale_m
     keep = traj.survivors()  # agents that died are out of the run; the others must still coordinate
     g, xi, aux = traj.g[:, keep], traj.xi[:, keep], traj.aux[:, keep]
-    out: dict[str, np.ndarray] = {}
-    ric = M.e_ric(G, xi, length_scale_m=L)
-    lic = M.e_lic(G, g, xi, length_scale_m=L)
-    out["E_RIC"], out["E_LIC"], out["E_TC"] = ric, lic, np.maximum(ric, lic)
+    if bounded:
+        def diam(x, G=None, length_scale_m=1.0):
+            return B.diameter_bounded(x, G, length_scale_m=length_scale_m)
+
+        ric, lic = B.e_ric_bounded(G, xi, length_scale_m=L), B.e_lic_bounded(G, g, xi, length_scale_m=L)
+        tc = M.BoundedSeries.maximum(ric, lic)
+    else:
+        def diam(x, G=None, length_scale_m=1.0):
+            return M.eta_disagreement_left(x, G=G, length_scale_m=length_scale_m)
+
+        ric, lic = M.e_ric(G, xi, length_scale_m=L), M.e_lic(G, g, xi, length_scale_m=L)
+        tc = np.maximum(ric, lic)
+    out: dict[str, np.ndarray | M.BoundedSeries] = {"E_RIC": ric, "E_LIC": lic, "E_TC": tc}
     if law.aux_kind == "eta_r":
-        out["E_eta_r"] = M.eta_disagreement_right(G, g, law.eta_left(aux), length_scale_m=L)
+        out["E_eta_r"] = diam(M.xi_right(G, g, law.eta_left(aux)), G, length_scale_m=L)
     elif law.aux_kind == "eta_l":
-        out["E_eta_l"] = M.eta_disagreement_left(law.eta_left(aux), G=G, length_scale_m=L)
+        out["E_eta_l"] = diam(law.eta_left(aux), G, length_scale_m=L)
     elif law.aux_kind == "abg":
-        for name, e in M.abg_disagreement(G, g, aux).items():
-            out[f"E_{name}_r"] = e
+        for name, e in zip(("alpha", "beta", "gamma"), M.abg_inertial(G, g, aux), strict=True):
+            out[f"E_{name}_r"] = diam(e)
     elif law.aux_kind == "centre":
-        out["E_centre_estimate"] = M.eta_disagreement_left(G.translation(g) + np.einsum(
+        out["E_centre_estimate"] = diam(G.translation(g) + np.einsum(
             "...ij,...j->...i", G.rotation(g), aux[..., :2]))
     if not law.actuation.is_full:
         out["max V_k"] = M.lyapunov_vk(law.eta_left(aux), law.actuation.a, law.actuation.B).max(axis=-1)
     offsets = sc.formation_offsets()
     if offsets is not None:
-        out["E_formation"] = M.formation_error(G, g, offsets[keep], length_scale_m=L)
+        formation = B.formation_error_bounded if bounded else M.formation_error
+        out["E_formation"] = formation(G, g, offsets[keep], length_scale_m=L)
     if sc.law == "se2_splay":
-        out |= _splay_series(law, G, g, out["E_TC"], keep, L)
+        out |= _splay_series(law, G, g, out["E_TC"], keep, L, diam)
     return out
 
 
@@ -81,10 +94,10 @@ def target_error(sc: Scenario, traj: Trajectory) -> tuple[str, float]:
     return name, float(error_series(sc, traj)[name][-1])
 
 
-def _splay_series(law, G, g, e_tc, keep, L) -> dict[str, np.ndarray]:
+def _splay_series(law, G, g, e_tc, keep, L, diam) -> dict[str, np.ndarray | M.BoundedSeries]:
     """Circle-centre spread, the order parameters and, for a prescribed pattern, the phase error; E_splay, the
     target, is the largest of E_TC, E_centre_m / L and the phase error (docs/math.md#splay-circles)."""
-    out = {"E_centre_m": M.eta_disagreement_left(M.steering_centres(G, g, omega0=law.omega0))}
+    out = {"E_centre_m": diam(M.steering_centres(G, g, omega0=law.omega0))}
     n = len(keep)
     out["max |p_m|"] = (M.phase_order(G, g, harmonics=n // 2).max(axis=-1) if n >= 2
                         else np.zeros(g.shape[0]))
@@ -92,7 +105,10 @@ def _splay_series(law, G, g, e_tc, keep, L) -> dict[str, np.ndarray]:
         phase = out["max |p_m|"]
     else:
         phase = out["E_phase_rad"] = M.phase_pattern_error(G, g, law.phases[keep])
-    out["E_splay"] = np.maximum(np.maximum(e_tc, out["E_centre_m"] / L), phase)
+    if isinstance(e_tc, M.BoundedSeries):
+        out["E_splay"] = M.BoundedSeries.maximum(e_tc, out["E_centre_m"] / L, M.BoundedSeries.of(phase))
+    else:
+        out["E_splay"] = np.maximum(np.maximum(e_tc, out["E_centre_m"] / L), phase)
     return out
 
 
@@ -124,16 +140,21 @@ def limit_geometry(sc: Scenario, traj: Trajectory) -> dict[str, float]:
 
 
 def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
+    """The report of a run. Above `ALL_PAIRS_MAX_N` surviving agents the pairwise maxima are evaluated exactly at
+    the samples its figures need only (E(0), E(end), the samples around each threshold): bounds decide the rest."""
     law = sc.build_law()
     eps = sc.convergence.eps
-    series = error_series(sc, traj)
+    bounded = int(np.count_nonzero(traj.survivors())) > M.ALL_PAIRS_MAX_N
+    with np.errstate(over="ignore", invalid="ignore"):
+        series = _error_series(sc, traj, bounded=bounded)
     target = f"E_{law.target}"
     rows = M.convergence_table({k: (traj.t, v) for k, v in series.items()}, eps=(1e-2, eps) if eps < 1e-2 else (eps,))
     t_c = M.t_eps(traj.t, series[target], eps)
     coordinated = t_c is not None
     geometry = limit_geometry(sc, traj)
+    final = next(r.final for r in rows if r.name == target)
     verdict = (f"COORDINATED: {target} < {eps:g} from t = {t_c:.2f} s" if coordinated
-               else f"NOT COORDINATED: {target} = {series[target][-1]:.3g} ≥ {eps:g} at the end of the run")
+               else f"NOT COORDINATED: {target} = {final:.3g} ≥ {eps:g} at the end of the run")
     geo = "  ".join(f"{k} = {v:.4g}" for k, v in geometry.items() if math.isfinite(v))
     text = "\n".join([f"{sc.name}: {law.describe()}, N = {sc.n_agents}, graph {sc.graph.kind}",
                       M.format_table(rows), *( [f"limit motion: {geo}"] if geo else []), verdict])
