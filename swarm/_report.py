@@ -53,7 +53,10 @@ def _error_series(sc: Scenario, traj: Trajectory, *, bounded: bool) -> dict[str,
     law = sc.build_law()
     L = sc.convergence.length_scale_m
     keep = traj.survivors()  # agents that died are out of the run; the others must still coordinate
-    g, xi, aux = traj.g[:, keep], traj.xi[:, keep], traj.aux[:, keep]
+    if len(keep) == traj.n_agents:  # all of them: the arrays as they are (a copy of the poses of 10,000 is 0.3 s)
+        g, xi, aux = traj.g, traj.xi, traj.aux
+    else:
+        g, xi, aux = traj.g[:, keep], traj.xi[:, keep], traj.aux[:, keep]
     if bounded:
         def diam(x, G=None, length_scale_m=1.0):
             return B.diameter_bounded(x, G, length_scale_m=length_scale_m)

@@ -1,8 +1,11 @@
 """Coordination metrics of a recorded run (docs/math.md#metrics): velocity errors, pose tests, limit geometry,
-prescribed-pattern errors and convergence figures, as pure numpy functions (the uniform connectivity of a link
+prescribed-pattern errors and convergence figures (also from `BoundedSeries`: bounds at every sample, exact
+values where asked), as pure numpy functions (the uniform connectivity of a link
 record is in `topology`)."""
 
+from swarm._bounds import diameter_bounded, e_lic_bounded, e_ric_bounded, formation_error_bounded
 from swarm._metrics import (
+    BoundedSeries,
     CircleFit,
     ConvergenceRow,
     HelixFit,
@@ -34,6 +37,7 @@ from swarm._metrics import (
 )
 
 __all__ = [
+    "BoundedSeries",
     "CircleFit",
     "ConvergenceRow",
     "HelixFit",
@@ -42,13 +46,17 @@ __all__ = [
     "convergence_table",
     "d_lic",
     "d_ric",
+    "diameter_bounded",
     "e_lic",
+    "e_lic_bounded",
     "e_ric",
+    "e_ric_bounded",
     "e_tc",
     "eta_disagreement_left",
     "eta_disagreement_right",
     "format_table",
     "formation_error",
+    "formation_error_bounded",
     "lyapunov_vk",
     "monotone_certificate",
     "phase_order",

@@ -435,8 +435,11 @@ def survivor_connectivity(traj) -> dict:
     from swarm.trajectory import Trajectory
 
     keep = traj.survivors()
-    view = Trajectory(t=traj.t, g=traj.g[:, keep], xi=traj.xi[:, keep], aux=traj.aux[:, keep],
-                      edges=traj.edges.among(keep), group=traj.group, law=traj.law, dt_s=traj.dt_s)
-    out = delivered_connectivity(view)
+    if len(keep) == traj.n_agents:  # all of them: the run's own edges (renumbering 10,000 agents' costs a second)
+        out = delivered_connectivity(traj)
+    else:
+        view = Trajectory(t=traj.t, g=traj.g[:, keep], xi=traj.xi[:, keep], aux=traj.aux[:, keep],
+                          edges=traj.edges.among(keep), group=traj.group, law=traj.law, dt_s=traj.dt_s)
+        out = delivered_connectivity(view)
     out["agents"] = [int(k) for k in keep]
     return out
