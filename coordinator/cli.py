@@ -58,6 +58,9 @@ def _cmd_reference(args: argparse.Namespace) -> int:
         print(f"swarm reference: FAILED: {exc}", file=sys.stderr)
         return 3
     path = traj.save(out / "trajectory.npz")
+    if args.trajectory_only:  # the ghost of a live recording: its poses are all it reads
+        print(f"wrote {path}")
+        return 0
     report = convergence_report(sc, traj)
     print(report.text)
     from topology import survivor_connectivity
@@ -374,8 +377,11 @@ def _build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("reference", help="run the in-process reference swarm and write trajectory.npz")
     s.add_argument("scenario", help="a TOML file or a built-in scenario name (see `swarm scenarios`)")
     s.add_argument("--out", help="output directory (default runs/reference-<name>/)")
-    s.add_argument("--rrd", nargs="?", const="", metavar="PATH",
-                   help="also write a Rerun recording (default <out>/recording.rrd)")
+    only = s.add_mutually_exclusive_group()
+    only.add_argument("--rrd", nargs="?", const="", metavar="PATH",
+                      help="also write a Rerun recording (default <out>/recording.rrd)")
+    only.add_argument("--trajectory-only", action="store_true",
+                      help="write trajectory.npz only: no report, summary.json or recording (exit 0 once written)")
     s.set_defaults(func=_cmd_reference)
 
     s = sub.add_parser("topology", help="inspect a scenario's communication schedule")

@@ -179,3 +179,22 @@ def test_a_bounded_series_answers_like_its_array():
         _metrics.BoundedSeries([0.0], [0.0, 1.0], float)
     with pytest.raises(ValueError):
         s / 0.0
+
+
+def test_reference_trajectory_only_writes_the_trajectory_and_nothing_else(tmp_path, capsys):
+    """What the ghost of a live recording runs: the reference's trajectory.npz, no report, exit 0 even when the run
+    does not coordinate; with --rrd it is bad usage, not a recording left out."""
+    from coordinator import cli
+    from swarm.trajectory import Trajectory
+
+    sc = load_scenario("tc-general-se3-ring", duration_s=1.0)  # far from coordinated after 1 s
+    path = tmp_path / "sc.toml"
+    path.write_text(sc.to_toml())
+    assert cli.main(["reference", str(path), "--out", str(tmp_path / "ref"), "--trajectory-only"]) == 0
+    out = capsys.readouterr().out
+    assert "COORDINATED" not in out and sorted(p.name for p in (tmp_path / "ref").iterdir()) == ["trajectory.npz"]
+    tr = Trajectory.load(tmp_path / "ref" / "trajectory.npz")
+    np.testing.assert_array_equal(tr.g, run_reference(sc).g)
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["reference", str(path), "--trajectory-only", "--rrd"])
+    assert exc.value.code == 2

@@ -68,14 +68,15 @@ class Ghost:
                 scenario = Path(tmp) / "scenario.toml"
                 scenario.write_text(self.sc.to_toml())
                 self._proc = subprocess.Popen(
-                    [sys.executable, "-m", "coordinator.cli", "reference", str(scenario), "--out", tmp],
+                    [sys.executable, "-m", "coordinator.cli", "reference", str(scenario), "--out", tmp,
+                     "--trajectory-only"],  # the ghost reads the poses; the report is the run's own
                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                     start_new_session=True)
                 code = self._proc.wait()
                 if self._closing.is_set():
                     return
-                # `swarm reference` exits 1 for a run that did not coordinate: its trajectory is the ghost all the same
-                if code not in (0, 1) or not (Path(tmp) / "trajectory.npz").exists():
+                # `swarm reference --trajectory-only` exits 0 once the trajectory is written, whether it coordinated
+                if code != 0 or not (Path(tmp) / "trajectory.npz").exists():
                     raise RuntimeError(f"`swarm reference` of the scenario exited with {code} and wrote no trajectory")
                 ghost = RunLogger(self.rec, self.sc, prefix="/ghost", ghost=True)
                 ghost.log_static()
