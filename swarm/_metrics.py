@@ -13,6 +13,10 @@ on the values centred on their mean, pairs are ruled out by the triangle inequal
 those that could still beat the largest value found are evaluated (`_pruned_max`: O(N) when the extremes are few,
 every pair at worst; docs/math.md#metrics). ``pairs`` (a ``(P, 2)`` integer array of ``(k, j)``, e.g. the graph's
 edges) evaluates only those.
+
+`t_eps`, `rate` and `convergence_table` also read a `BoundedSeries`: bounds at every sample and the exact value
+only where the bounds leave a threshold undecided (the builders, over the same exact functions, are in
+`swarm._bounds`).
 """
 
 from __future__ import annotations
