@@ -119,9 +119,11 @@ def _lic_bounds(G: type[LieGroup], g: np.ndarray, xr: np.ndarray,
         if w is not None:
             own, theirs = own * w, theirs * w
         lo[i] = max(float(_norm(own).max()), float(_norm(theirs).max()))
-        # what rounding scales with: gain × ‖Ad_{g_0}⁻¹‖ × |ξ^r| in the exact path, ‖W Ad_{g_k}⁻¹‖ × |ξ^r| here
-        top = float(gain.max()) * float(_gain_bound(_norm(g0[:, : G.space_dim, -1]).max(), 1.0))
-        scale[i] = (top + float(_gain_bound(_norm(p).max(), length_scale_m))) * x_max
+        # what rounding scales with: ‖B_k‖ × ‖Ad_{g_0}⁻¹‖ × |ξ^r| in the exact path, whatever cells it takes
+        # (|p_k − p_0| ≤ 2 max |p|, |p_0| ≤ max |p|), and ‖W Ad_{g_k}⁻¹‖ × |ξ^r| here
+        p_max = float(_norm(p).max())
+        scale[i] = float(_gain_bound(2.0 * p_max, length_scale_m) * _gain_bound(p_max, 1.0)
+                         + _gain_bound(p_max, length_scale_m)) * x_max
     return _widened(lo, hi, scale, finite)
 
 
