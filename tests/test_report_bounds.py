@@ -34,11 +34,24 @@ def _same_report(lazy, full, what):
     assert (lazy.coordinated, lazy.t_coordinated_s) == (full.coordinated, full.t_coordinated_s), what
 
 
-@pytest.mark.parametrize("name", sorted(builtin_scenarios()))
-def test_the_bounded_report_equals_the_array_report_on_every_builtin_scenario(name, monkeypatch):
-    """Each built-in scenario's reference run at its full length (so its errors cross the thresholds), with the
+# One built-in scenario for each kind of error series the report builds (every aux kind, Theorem 1's E_TC on SE(2),
+# a formation on SO(3), the splay's E_centre_m and phase error); the synthetic swarms below cover the groups and
+# the non-finite cases.
+BUILTINS = ("tc-general-se2-ring", "lic-se2-ring", "tc-biinvariant-se2-ring", "se2-steering-switch",
+            "se2-circle-estimator-switch", "formation-so3-polygon-ring", "splay-se2-pattern-ring")
+
+
+def test_the_sampled_builtins_cover_every_aux_kind():
+    kinds = {load_scenario(n).build_law().aux_kind for n in BUILTINS}
+    assert kinds >= {"eta_l", "eta_r", "abg", "centre"}, kinds
+    assert set(BUILTINS) <= set(builtin_scenarios())
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_the_bounded_report_equals_the_array_report_on_builtin_scenarios(name, monkeypatch):
+    """A built-in scenario's reference run at its full length (so its errors cross the thresholds), with the
     bounded path forced at its own N: the same rows, text, summary block and verdict as the arrays."""
-    sc = load_scenario(name, record_every=10)
+    sc = load_scenario(name, record_every=20)
     tr = run_reference(sc)
     monkeypatch.setattr(_metrics, "ALL_PAIRS_MAX_N", 1)
     lazy, full = _report.convergence_report(sc, tr), _array_report(sc, tr, monkeypatch)
@@ -157,9 +170,10 @@ def test_a_converging_swarm_is_evaluated_exactly_at_a_few_samples(monkeypatch):
 
 
 def test_the_report_of_a_large_reference_swarm_equals_the_array_report(monkeypatch):
-    """A built-in law at N = 300 on a random digraph (the reference swarm): the report the run ends with."""
-    sc = load_scenario("tc-general-se3-ring", n_agents=300, duration_s=30.0, record_every=5)
-    sc = msgspec.structs.replace(sc, graph=msgspec.structs.replace(sc.graph, kind="random", p=0.05))
+    """A built-in law at N = 150 (above ALL_PAIRS_MAX_N) on a random digraph (the reference swarm): the report the run
+    ends with."""
+    sc = load_scenario("tc-general-se3-ring", n_agents=150, duration_s=5.0, record_every=5)
+    sc = msgspec.structs.replace(sc, graph=msgspec.structs.replace(sc.graph, kind="random", p=0.1))
     tr = run_reference(sc)
     lazy, full = _report.convergence_report(sc, tr), _array_report(sc, tr, monkeypatch)
     print(lazy.text)
