@@ -13,7 +13,8 @@ absolute enters the law: each agent forms λ_jk = g_k⁻¹ g_j itself. With rela
 agents sensed instead of their poses (`Sensed`, world/sensed/LO-HI) and its states carry no pose.
 
 Threads: the bus's callback thread decodes and queues (poses, states, faults, liveliness) and wakes the control
-loop; the loop alone calls the controller. Realtime puts go through an outbox thread (swarm/_outbox.py).
+loop when what it waits for is in (a pose; the last missing state of the tick it waits on, not each state); the
+loop alone calls the controller. Realtime puts go through an outbox thread (swarm/_outbox.py).
 """
 
 from __future__ import annotations
@@ -76,8 +77,12 @@ class AgentNode(Node):
         self._sent = np.zeros(len(ids), dtype=np.int64)  # states put per agent
         # realtime: how long a tick waits for its in-neighbours' states of the same tick (docs/reliability.md)
         self._same_tick_wait_s = sc.runtime.same_tick_wait_periods * sc.dt_s if clock == "realtime" else 0.0
-        # who waits for a state: lockstep's tick loop; realtime's same-tick wait and a rejoining agent
-        self._wake_on_state = clock == "lockstep" or self._same_tick_wait_s > 0
+        # The senders whose tick-`_awaiting_tick` states the loop waits for (lockstep's tick, realtime's same-tick
+        # wait), None when it waits for none: the bus's thread strikes off each sender it hears of that tick and
+        # wakes the loop once, when the last is in, rather than for every state to re-check
+        self._awaiting: set[int] | None = None
+        self._awaiting_tick = 0
+        self._wake_on_any_state = False  # a rejoining agent waits for any in-neighbour's state
         self._blocks: set[tuple[int, int]] = set()  # the blocks whose tokens are up (alive/block/LO-HI)
         if single:
             super().__init__(sc, role="agent", index=self.lo, run_id=run_id, bus=bus, secret=secret)
@@ -126,7 +131,15 @@ class AgentNode(Node):
         now_ns, now_s = wall_ns(), time.monotonic()
         with self._cond:
             self._inbox.append(("states", rows, now_ns, now_s))
-            if self._wake_on_state:
+            awaiting = self._awaiting
+            if awaiting and rows.tick >= self._awaiting_tick:
+                if len(rows.agents) == 1:
+                    awaiting.discard(int(rows.agents[0]))
+                else:
+                    awaiting.difference_update(rows.agents.tolist())
+                if not awaiting:
+                    self._cond.notify_all()
+            elif self._wake_on_any_state:
                 self._cond.notify_all()
 
     def _on_fault(self, key: str, payload: bytes) -> None:
@@ -295,8 +308,9 @@ class AgentNode(Node):
 
     def _await_states(self, tick: int, agents: np.ndarray, timeout_s: float) -> list[int] | None:
         """Until every in-neighbour's tick-`tick` state is in, or `timeout_s`: the in-neighbours still missing
-        (empty: all in), None when stopped. Woken by what arrives and by tokens that go (the dead are not waited
-        for)."""
+        (empty: all in), None when stopped. Woken once the bus's thread has heard every missing sender of the tick
+        (`_heard`), by tokens that go (the dead are not waited for) and by the stop; the controller then judges
+        what came (a state it takes as no newer than the one it holds leaves its sender missing: the wait goes on)."""
         deadline = time.monotonic() + timeout_s
         while True:
             self._drain()
@@ -309,8 +323,15 @@ class AgentNode(Node):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return missing
-                self._cond.wait_for(lambda s=seen: self._inbox or self._dead_changes != s or self.stopped.is_set(),
-                                    timeout=remaining)
+                awaiting = set(missing)
+                for item in self._inbox:  # queued since the drain: heard already
+                    if item[0] == "states" and item[1].tick >= tick:
+                        awaiting.difference_update(item[1].agents.tolist())
+                if awaiting:
+                    self._awaiting, self._awaiting_tick = awaiting, tick
+                    self._cond.wait_for(lambda s=seen: not self._awaiting or self._dead_changes != s
+                                        or self.stopped.is_set(), timeout=remaining)
+                    self._awaiting = None
             if self.stopped.is_set():
                 return None
 
@@ -413,7 +434,7 @@ class AgentNode(Node):
         with self._cond:
             # the world takes it back on seeing its token: wait for its pose, then for a neighbour's state
             self._cond.wait_for(lambda: bool(self._poses) or self.stopped.is_set(), timeout=rt.stall_timeout_s)
-            self._wake_on_state = True
+            self._wake_on_any_state = True
         deadline = time.monotonic() + 2 * rt.neighbour_timeout_s
         while not self.stopped.is_set():
             self._drain()
@@ -423,7 +444,7 @@ class AgentNode(Node):
             with self._cond:
                 self._cond.wait_for(lambda: bool(self._inbox) or self.stopped.is_set(), timeout=remaining)
         with self._cond:
-            self._wake_on_state = self.clock == "lockstep" or self._same_tick_wait_s > 0
+            self._wake_on_any_state = False
             if not self._poses:
                 return
             tick = max(self._poses)

@@ -30,7 +30,8 @@ Method
   ``convergence_report(sc, run_reference(sc)).t_coordinated_s`` of the in-process reference on the very same
   scenario (same dt, duration, seed, eps).
 
-Set $LIESWARM_BENCH_KEEP to keep every run directory.
+Set $LIESWARM_BENCH_KEEP to keep every run directory. `LIESWARM_BENCH_RUNTIME_CPU_ONLY=20` runs only the CPU
+comparison (lieswarm against the bare twin) at those N (comma-separated): no latency or convergence runs.
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ _CLK_TCK = os.sysconf("SC_CLK_TCK")
 _SAMPLE_S = 0.5
 _PROFILED_AGENTS = 3
 KEEP_ENV = "LIESWARM_BENCH_KEEP"  # set: keep every run directory (summary.json, trajectory.npz, logs)
+CPU_ONLY_ENV = "LIESWARM_BENCH_RUNTIME_CPU_ONLY"  # "20" or "20,50": only the CPU comparison at those N
 _WARMUP_S = 1.0
 _CPU_SCENARIO = "tc-biinvariant-so3-ring"
 _LATENCY_SCENARIO = "tc-biinvariant-so3-ring"  # N = 6, ring
@@ -611,6 +613,8 @@ def run(quick: bool) -> list[dict]:
     if not quick:
         convergence.append(("se2-steering-switch", None))
     cpu_sizes = (20,) if quick else (20, 50)
+    if only := os.environ.get(CPU_ONLY_ENV, "").strip():
+        cpu_sizes, convergence = tuple(int(n) for n in only.split(",")), []
     cpu_duration = 6.0 if quick else 10.0
     rows: list[dict] = []
     details: list[dict] = []
@@ -628,8 +632,8 @@ def run(quick: bool) -> list[dict]:
                 results[name] = (sc, res)
                 details.append(_run_details(f"lieswarm {name} N={sc.n_agents} {sc.duration_s:g} s", res))
         sc6 = _scenario(_LATENCY_SCENARIO, duration_s=cpu_duration)
-        base6 = _attempt(f"bare zenoh N={sc6.n_agents}", lambda: _run_baseline(sc6, tmp, f"zenoh-{sc6.n_agents}"),
-                         failed)
+        base6 = None if only else _attempt(f"bare zenoh N={sc6.n_agents}",
+                                           lambda: _run_baseline(sc6, tmp, f"zenoh-{sc6.n_agents}"), failed)
         if base6 is not None:
             details.append(_run_details(f"bare zenoh N={sc6.n_agents} {sc6.duration_s:g} s", base6))
             if _LATENCY_SCENARIO in results:
