@@ -4,7 +4,7 @@
 driver process (the seed peer) and one `AgentNode` process on real zenoh over loopback (multicast off, a free
 port). The driver plays everyone else: it declares the tokens of the world, the coordinator and the agent's
 neighbours, starts the run, and each tick (50 Hz) puts the agent's signed pose and, `--state-offset-ms` later,
-its in-neighbours' signed states of the tick; it hears the agent's commands. Between tick 50 and tick 50 +
+its in-neighbours' signed states of the tick, each that much after the one before; it hears the agent's commands. Between tick 50 and tick 50 +
 `--ticks` it reads the agent's threads from /proc/<pid>/task/*/schedstat (named as bench/runtime.py names them) and prints each thread's
 CPU µs per tick, the agent's counters and the commands heard. With two processes instead of a swarm's N + 2 the
 figure moves less with the host's load: a quick A/B of the agent's threading structure, not the benchmark.
@@ -132,9 +132,9 @@ def _driver(args) -> int:
             cpu1, t_b = _thread_cpu_s(args.agent_pid), time.monotonic()
         t_s = tick * period
         pose_pub.put(ch["poses"].encode(PoseRows(tick, t_s, np.array([k]), g[k][None]), key=pose_key))
-        if args.state_offset_ms > 0:
-            time.sleep(args.state_offset_ms / 1e3)
-        for j in sources:
+        for j in sources:  # each in-neighbour's state `--state-offset-ms` after the one before
+            if args.state_offset_ms > 0:
+                time.sleep(args.state_offset_ms / 1e3)
             key, pub = state_pubs[j]
             rows = StateRows(tick, t_s, time.time_ns(), np.array([j]), np.array([tick], dtype=np.int64),
                              g[j][None], aux[j][None], np.zeros((1, G.dim)))
