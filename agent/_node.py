@@ -274,7 +274,7 @@ class AgentNode(Node):
             return ch.encode(msgspec.structs.replace(msg, seq=seq.astype("<i8").tobytes()), key=key)
 
         if self._outbox is not None:
-            self._outbox.offer("state", encode, wake=False)  # woken before the loop next blocks: `_wake_outbox`
+            self._outbox.offer("state", encode)
         else:
             self._state_pub.put(encode(0))
         # to the agents of this block: in memory, through the same bookkeeping as a state heard from elsewhere
@@ -287,17 +287,10 @@ class AgentNode(Node):
         payload = self.channels["cmds"].encode(CmdRows(tick, tick, agents, out.xi, counts, out.used[:, 0]),
                                                key=self._cmd_key)
         if self._outbox is not None:
-            self._outbox.offer("cmd", lambda _seq: payload, wake=False)
+            self._outbox.offer("cmd", lambda _seq: payload)
         else:
             self._cmd_pub.put(payload)
         self.ctrl.count(agents, "commands sent")
-
-    def _wake_outbox(self) -> None:
-        """Realtime: the outbox's thread is woken for what the loop offered only here, just before the loop blocks
-        (and at the end of each tick): until then the loop holds the GIL, and a thread woken at the offer would wait
-        for it anyway. One wake-up puts the tick's state and command when the loop did not wait in between."""
-        if self._outbox is not None:
-            self._outbox.wake()
 
     def _step(self, tick: int, agents: np.ndarray, g: np.ndarray, **kw) -> Step | None:
         """The controller's step; None when it gave an agent a non-finite state: said in one event (tick, agent,
@@ -335,7 +328,6 @@ class AgentNode(Node):
                     if item[0] == "states" and item[1].tick >= tick:
                         awaiting.difference_update(item[1].agents.tolist())
                 if awaiting:
-                    self._wake_outbox()
                     self._awaiting, self._awaiting_tick = awaiting, tick
                     self._cond.wait_for(lambda s=seen: not self._awaiting or self._dead_changes != s
                                         or self.stopped.is_set(), timeout=remaining)
@@ -389,12 +381,6 @@ class AgentNode(Node):
             tick += 1
 
     def run_realtime(self) -> None:
-        try:
-            self._run_realtime()
-        finally:
-            self._wake_outbox()  # what the last tick offered before the loop ended
-
-    def _run_realtime(self) -> None:
         period = self.scenario.dt_s
         next_t = time.monotonic()
         last_tick = -1
@@ -432,7 +418,6 @@ class AgentNode(Node):
                 return
             self._send_cmds(tick, agents, out)
             self._links.maybe_report(tick)
-            self._wake_outbox()
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:

@@ -66,12 +66,9 @@ class Outbox:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def offer(self, slot: str, build: Callable[[int], bytes], *, wake: bool = True) -> None:
+    def offer(self, slot: str, build: Callable[[int], bytes]) -> None:
         """Queue `build(seq) -> payload` for `slot`, replacing a message of that slot not put yet. Never blocks on
-        the network. `wake=False`: the thread is woken by the next `wake()` (or offer) instead. A loop that runs
-        Python until it next blocks holds the GIL all that time: a thread woken at once would only wake to wait for
-        the GIL, a context switch more per message for the same moment of put. Such a loop offers without waking
-        and calls `wake()` just before it blocks (and at the end of each of its ticks)."""
+        the network."""
         with self._cond:
             if self._closed:
                 return
@@ -80,14 +77,7 @@ class Outbox:
                 # slower than the loop (each new state would go first, each command be replaced again)
                 self.counts[f"{slot} superseded"] += 1
             self._pending[slot] = build
-            if wake:
-                self._cond.notify()
-
-    def wake(self) -> None:
-        """Wake the thread for what was offered with `wake=False` (nothing happens when nothing waits)."""
-        with self._cond:
-            if self._pending:
-                self._cond.notify()
+            self._cond.notify()
 
     def put_in_progress_s(self) -> float:
         """How long the current put has been waiting (0 when none is)."""
