@@ -3,11 +3,12 @@
 `python -m bench._agent_probe [--ticks 500] [--agent 3] [--scenario tc-biinvariant-so3-ring] [--n 20]` starts a
 driver process (the seed peer) and one `AgentNode` process on real zenoh over loopback (multicast off, a free
 port). The driver plays everyone else: it declares the tokens of the world, the coordinator and the agent's
-neighbours, starts the run, and each tick (50 Hz) puts the agent's signed pose and, `--state-offset-ms` later,
-its in-neighbours' signed states of the tick, each that much after the one before; it hears the agent's commands. Between tick 50 and tick 50 +
-`--ticks` it reads the agent's threads from /proc/<pid>/task/*/schedstat (named as bench/runtime.py names them) and prints each thread's
-CPU µs per tick, the agent's counters and the commands heard. With two processes instead of a swarm's N + 2 the
-figure moves less with the host's load: a quick A/B of the agent's threading structure, not the benchmark.
+neighbours, starts the run, and each tick (50 Hz) puts the agent's signed pose and its in-neighbours' signed
+states of the tick, each `--state-offset-ms` after the one before; it hears the agent's commands. Between tick 50
+and tick 50 + `--ticks` it reads the agent's threads from /proc/<pid>/task/*/schedstat and status (named as
+bench/runtime.py names them) and prints each thread's CPU µs and voluntary context switches (wake-ups) per tick,
+the agent's counters and the commands heard. With two processes instead of a swarm's N + 2 the figure moves less
+with the host's load: a quick A/B of the agent's threading structure, not the benchmark.
 """
 
 from __future__ import annotations
