@@ -89,16 +89,12 @@ def _driver(args) -> int:
 
     from swarm.node import Node
 
-    class _Driver(Node):
-        pass
-
-    node = _Driver(sc, role="coordinator", index=0, run_id=args.run_id, bus=bus)
+    node = Node(sc, role="coordinator", index=0, run_id=args.run_id, bus=bus)
     keys, ch = node.keys, node.channels
-    for j in sorted(set(sources) | set(sinks)):
-        node._tokens.append(bus.token(keys.alive("block", f"{j}-{j}")))
-        node._tokens.append(bus.token(keys.alive("agent", j)))
-    node._tokens.append(bus.token(keys.alive("world")))
-    node._tokens.append(bus.token(keys.alive("coordinator")))
+    neighbours = sorted(set(sources) | set(sinks))
+    tokens = [bus.token(keys.alive("block", f"{j}-{j}")) for j in neighbours]
+    tokens += [bus.token(keys.alive("agent", j)) for j in neighbours]
+    tokens += [bus.token(keys.alive("world")), bus.token(keys.alive("coordinator"))]
     cmds = [0]
     lock = threading.Lock()
 
@@ -150,7 +146,9 @@ def _driver(args) -> int:
              if name.endswith("wake-ups") and cpu1[name] > cpu0.get(name, 0.0)}
     print(json.dumps({"cpu_us_per_tick": per_tick, "wake_ups_per_tick": wakes, "ticks_per_s": round(ticks_hz, 2),
                       "commands": cmds[0], "load": os.getloadavg()}), flush=True)
-    time.sleep(1.0)
+    time.sleep(1.0)  # the agent's last counters event before this seed peer goes
+    for tok in tokens:
+        tok.undeclare()
     node.close()
     return 0
 
