@@ -614,6 +614,8 @@ def run(quick: bool) -> list[dict]:
         convergence.append(("se2-steering-switch", None))
     cpu_sizes = (20,) if quick else (20, 50)
     if only := os.environ.get(CPU_ONLY_ENV, "").strip():
+        if not all(n.strip().isdigit() and int(n) > 0 for n in only.split(",")):
+            raise SystemExit(f"${CPU_ONLY_ENV}={only!r}: agent counts separated by commas, e.g. 20 or 20,50")
         cpu_sizes, convergence = tuple(int(n) for n in only.split(",")), []
     cpu_duration = 6.0 if quick else 10.0
     rows: list[dict] = []
