@@ -539,6 +539,26 @@ def run_secret(*, required: bool = True) -> bytes | None:
     return parse_secret(value, source=f"${SECRET_ENV}")
 
 
+def _rotations_ok(g: np.ndarray, k: int, *, tol: float) -> bool:
+    """Whether every rotation block R (the top-left k×k, k = 2 or 3) of a stack of poses g (K, d, d) has
+    |RRᵀ − I| ≤ tol on its upper triangle (RRᵀ is symmetric) and det R ≥ 0: the rule a single pose is checked by
+    (`rotation_ok` in channels_for), over the stack's columns at once. The row dot products and the determinant
+    are written out: a batched matmul and LAPACK's det cost ~40× more on a stack of 3×3s."""
+    a, b = g[:, 0, :k], g[:, 1, :k]
+    if k == 2:
+        dev = np.stack([np.einsum("ij,ij->i", a, a) - 1.0, np.einsum("ij,ij->i", b, b) - 1.0,
+                        np.einsum("ij,ij->i", a, b)])
+        det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    else:
+        c = g[:, 2, :k]
+        dev = np.stack([np.einsum("ij,ij->i", a, a) - 1.0, np.einsum("ij,ij->i", b, b) - 1.0,
+                        np.einsum("ij,ij->i", c, c) - 1.0, np.einsum("ij,ij->i", a, b),
+                        np.einsum("ij,ij->i", a, c), np.einsum("ij,ij->i", b, c)])
+        det = (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) - a[:, 1] * (b[:, 0] * c[:, 2] - b[:, 2] * c[:, 0])
+               + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
+    return not (np.abs(dev).max(initial=0.0) > tol or (det < 0).any())
+
+
 def parse_secret(value: str, *, source: str) -> bytes | None:
     """A run secret written as hex (at least 32 digits, 16 bytes); "" turns authentication off, deliberately.
     `source` names where the value came from (the variable, a run.json) in the one-line error."""
@@ -563,7 +583,6 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
     d2, algebra_dim = d * d, n
     d_state = 0 if relative else d  # the pose a state carries: none with relative sensing
     k = group.space_dim
-    eye = np.eye(k)
     tol = 1e-6
     bottom = np.array([float(i == d - 1) for i in range(d)]) if d > k else None
     bottom_row = None if bottom is None else bottom.tolist()
@@ -596,10 +615,8 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
                                                                                    strict=True)):
                     return "invalid pose"
             return None
-        if k:
-            R = g[:, :k, :k]
-            if np.abs(R @ np.swapaxes(R, 1, 2) - eye).max() > tol or (np.linalg.det(R) < 0).any():
-                return "invalid pose"
+        if k and not _rotations_ok(g, k, tol=tol):
+            return "invalid pose"
         if bottom is not None and np.abs(g[:, -1] - bottom).max() > tol:
             return "invalid pose"
         return None

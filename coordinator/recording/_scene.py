@@ -12,7 +12,6 @@ from __future__ import annotations
 import colorsys
 import itertools
 import math
-from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -544,35 +543,48 @@ class LinkLatency:
 
 
 def link_latency(reports: list, links: LinkStates) -> LinkLatency:
-    """The `LinkStats` reports heard since the last batch."""
-    per_link: dict[int, list[tuple[int, float]]] = defaultdict(list)
-    by_tick: dict[int, list[tuple[int, float, float]]] = defaultdict(list)  # tick → (count, mean, max)
-    unknown = 0
-    for msg in reports:
-        for k, srcs, counts, means, peaks in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
-                                                 msg.latency_max_ms, strict=True):
-            for j, c, mean, peak in zip(srcs, counts, means, peaks, strict=True):
-                e = links.index(j, k)
-                if e is None:
-                    unknown += 1
-                    continue
-                per_link[e].append((msg.tick, mean))
-                by_tick[msg.tick].append((c, mean, peak))
+    """The `LinkStats` reports heard since the last batch: every entry of every report flattened into arrays, the
+    links found by one search (a report of a 2,500-agent block has 10,000 entries)."""
+    tick, k, j, c, mean, peak = _link_entries(reports)
+    e = links.positions(j, k)
+    on = e >= 0
+    unknown = int(len(e) - on.sum())
+    tick, e, c, mean, peak = tick[on], e[on], c[on], mean[on], peak[on]
     series: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     ticks, vals = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     if len(links.links) <= MAX_SERIES:
-        for e, rows in sorted(per_link.items()):
-            rows.sort()
-            series[links.links[e]] = (np.array([t for t, _ in rows], dtype=np.int64),
-                                      np.array([v for _, v in rows], dtype=float))
-    elif by_tick:
-        ticks = np.array(sorted(by_tick), dtype=np.int64)
+        order = np.lexsort((mean, tick, e))  # per link, by tick then value
+        e, tick, mean = e[order], tick[order], mean[order]
+        cuts = np.flatnonzero(np.diff(e)) + 1
+        for at, t_e, m_e in zip(np.split(e, cuts), np.split(tick, cuts), np.split(mean, cuts), strict=True):
+            if len(at):
+                series[links.links[int(at[0])]] = (t_e, m_e)
+    elif len(tick):
+        order = np.argsort(tick, kind="stable")  # per tick, the entries in the order they came
+        tick, c, mean, peak = tick[order], c[order], mean[order], peak[order]
+        ticks, starts = np.unique(tick, return_index=True)
         out = []
-        for t in ticks.tolist():
-            c, mean, peak = (np.asarray(x, dtype=float) for x in zip(*by_tick[t], strict=True))
-            out.append((float((c * mean).sum() / max(c.sum(), 1.0)), float(peak.max())))
-        vals = np.asarray(out, dtype=float).reshape(-1, 2)
+        for lo, hi in zip(starts.tolist(), [*starts[1:].tolist(), len(tick)], strict=True):
+            out.append((float((c[lo:hi] * mean[lo:hi]).sum() / max(c[lo:hi].sum(), 1.0)), float(peak[lo:hi].max())))
+        ticks, vals = ticks.astype(np.int64), np.asarray(out, dtype=float).reshape(-1, 2)
     return LinkLatency(series, ticks, vals, unknown)
+
+
+def _link_entries(reports: list) -> tuple[np.ndarray, ...]:
+    """(tick, k, j, delivered, mean ms, max ms) of every entry of `reports`, as flat arrays in report order."""
+    chain = itertools.chain.from_iterable
+    per_k = [np.fromiter(map(len, msg.sources), dtype=np.int64, count=len(msg.sources)) for msg in reports]
+    per_msg = [int(x.sum()) for x in per_k]
+    total = sum(per_msg)
+    tick = np.repeat(np.array([msg.tick for msg in reports], dtype=np.int64), per_msg)
+    k = np.repeat(np.fromiter(chain(msg.agents for msg in reports), dtype=np.int64),
+                  np.concatenate(per_k) if per_k else np.zeros(0, dtype=np.int64))
+
+    def flat(field: str, dtype) -> np.ndarray:
+        return np.fromiter(chain(chain(getattr(msg, field) for msg in reports)), dtype=dtype, count=total)
+
+    return (tick, k, flat("sources", np.int64), flat("delivered", np.float64), flat("latency_ms", np.float64),
+            flat("latency_max_ms", np.float64))
 
 
 # -- connectivity ------------------------------------------------------------------------------------------------
