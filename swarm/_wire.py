@@ -559,6 +559,47 @@ def _rotations_ok(g: np.ndarray, k: int, *, tol: float) -> bool:
     return not (np.abs(dev).max(initial=0.0) > tol or (det < 0).any())
 
 
+_LINK_REASONS = ("neighbour id", "negative counter", "latency not finite and ≥ 0")
+
+
+def _links_reason(agents, sources, delivered, latency_ms, latency_max_ms, *, n_agents) -> str | None:
+    """A LinkStats message's first failing receiver's reason, one receiver at a time (a few receivers)."""
+    for k, src, got, mean, peak in zip(agents, sources, delivered, latency_ms, latency_max_ms, strict=True):
+        if not len(src) == len(got) == len(mean) == len(peak):
+            return "links length"
+        if any(not 0 <= j < n_agents or j == k for j in src):
+            return _LINK_REASONS[0]
+        if any(c < 0 for c in got):
+            return _LINK_REASONS[1]
+        if not _finite(mean) or not _finite(peak) or any(x < 0 for x in (*mean, *peak)):
+            return _LINK_REASONS[2]
+    return None
+
+
+def _links_values_reason(agents, sources, delivered, latency_ms, latency_max_ms, n_src: np.ndarray, *,
+                         n_agents) -> str | None:
+    """`_links_reason` over receivers whose fields have `n_src` entries each, flattened: the first receiver with a
+    bad entry gives its first reason. Raises OverflowError for an integer beyond int64."""
+    chain = itertools.chain.from_iterable
+    total = int(n_src.sum())
+    if not total:
+        return None
+    owner = np.repeat(np.arange(len(n_src)), n_src)  # each entry's receiver, by position
+
+    def flat(field, dtype) -> np.ndarray:
+        return np.fromiter(chain(field), dtype=dtype, count=total)
+
+    src = flat(sources, np.int64)
+    receiver = np.fromiter(agents, dtype=np.int64, count=len(n_src))[owner]
+    mean, peak = flat(latency_ms, np.float64), flat(latency_max_ms, np.float64)
+    bad = ((src < 0) | (src >= n_agents) | (src == receiver),
+           flat(delivered, np.int64) < 0,
+           ~np.isfinite(mean) | ~np.isfinite(peak) | (mean < 0) | (peak < 0))
+    first = [int(owner[np.argmax(b)]) if b.any() else len(n_src) for b in bad]
+    at = min(first)
+    return None if at == len(n_src) else _LINK_REASONS[first.index(at)]
+
+
 def parse_secret(value: str, *, source: str) -> bytes | None:
     """A run secret written as hex (at least 32 digits, 16 bytes); "" turns authentication off, deliberately.
     `source` names where the value came from (the variable, a run.json) in the one-line error."""
@@ -808,21 +849,22 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
                                                alive, *pairs)
 
     def links_ok(msg) -> str | None:
-        # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver
+        # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver; the
+        # reason of the first receiver that fails
         count = len(msg.agents)
-        if any(len(getattr(msg, f)) != count for f in ("sources", "delivered", "latency_ms", "latency_max_ms")):
+        fields = (msg.sources, msg.delivered, msg.latency_ms, msg.latency_max_ms)
+        if any(len(f) != count for f in fields):
             return "links length"
-        for k, src, got, mean, peak in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
-                                           msg.latency_max_ms, strict=True):
-            if not len(src) == len(got) == len(mean) == len(peak):
-                return "links length"
-            if any(not 0 <= j < n_agents or j == k for j in src):
-                return "neighbour id"
-            if any(c < 0 for c in got):
-                return "negative counter"
-            if not _finite(mean) or not _finite(peak) or any(x < 0 for x in (*mean, *peak)):
-                return "latency not finite and ≥ 0"
-        return None
+        if count <= _FEW_ROWS:
+            return _links_reason(msg.agents, *fields, n_agents=n_agents)
+        lens = [np.fromiter(map(len, f), dtype=np.int64, count=count) for f in fields]
+        uneven = np.flatnonzero((lens[1] != lens[0]) | (lens[2] != lens[0]) | (lens[3] != lens[0]))
+        m = int(uneven[0]) if len(uneven) else count  # receivers before the first of uneven lengths
+        try:
+            return _links_values_reason(msg.agents[:m], *(f[:m] for f in fields), lens[0][:m],
+                                        n_agents=n_agents) or ("links length" if m < count else None)
+        except OverflowError:  # an integer beyond int64: judged one receiver at a time
+            return _links_reason(msg.agents, *fields, n_agents=n_agents)
 
     return {
         # world/poses/<block>, block/<block>/state, block/<block>/cmd: the key names the block
