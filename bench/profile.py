@@ -5,13 +5,13 @@ Method: `coordinator.run_in_process` (the world, the blocks, the coordinator, co
 run`, as threads on one memory bus), lockstep. Each thread's CPU clock (time.pthread_getcpuclockid) is read by a
 probe over the steady-state window (ticks SKIP.. of the run, the world's ticks counted on a bus of the probe's
 own), and divided by the ticks in it: CPU time, not wall time, so a shared machine does not blur it. A role is
-its threads: the world (its node and bus threads), each block (node, bus, outbox), the coordinator (its bus thread:
-collector, status) and the recorder (its thread), and "other" (the process's CPU no Python thread accounts for:
-the recorder's native encoder threads, the memory bus's put calls on the main thread, the interpreter).
+its threads: the world (its node and bus threads), each block (node, bus, outbox), the coordinator (the main thread:
+supervisor, status; its bus thread: collector) and the recorder (its thread), and "other" (the process's CPU no
+Python thread accounts for: the recorder's native encoder threads, the interpreter's own).
 
-`LIESWARM_BENCH_PROFILE=1`: besides, each thread runs under cProfile and the top functions of each role by own
-time are printed (the figures then include cProfile's own cost). `LIESWARM_BENCH_PROFILE_LAW`: the scale suite's
-other 10,000 row, `so3-ring`. `python -m bench profile`.
+`LIESWARM_BENCH_PROFILE=1` (`=cum`): besides, each thread runs under cProfile (timed by its CPU clock) and the top
+functions of each role over the window by own (cumulative) time are printed; the figures then include cProfile's
+own cost. `LIESWARM_BENCH_PROFILE_LAW=so3-ring`: the scale suite's other 10,000 row. `python -m bench profile`.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def _label(code) -> str:
     return f"{path}:{code.co_firstlineno}({code.co_name})"
 
 
-def _top(before: dict, after: dict, role: str, ticks: int, n: int = 16) -> str:
+def _top(before: dict, after: dict, role: str, ticks: int, n: int = 16, *, by: str = "own") -> str:
     """The window's functions of `role`'s threads by own time, in ms per tick (own, cumulative) and calls per
     tick."""
     rows: dict[str, list[float]] = {}
@@ -107,10 +107,10 @@ def _top(before: dict, after: dict, role: str, ticks: int, n: int = 16) -> str:
             r[0] += c - c0
             r[1] += own - own0
             r[2] += cum - cum0
-    best = sorted(rows.items(), key=lambda kv: -kv[1][1])[:n]
+    best = sorted(rows.items(), key=lambda kv: -kv[1][1 if by == "own" else 2])[:n]
     lines = [f"{'own ms/tick':>11} {'cum ms/tick':>11} {'calls/tick':>10}  function"]
     lines += [f"{1e3 * own / ticks:11.3f} {1e3 * cum / ticks:11.3f} {c / ticks:10.1f}  {key}"
-              for key, (c, own, cum) in best if own > 0]
+              for key, (c, own, cum) in best if max(own, cum) > 0]
     return "\n".join(lines)
 
 
@@ -193,7 +193,9 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
     row["total"] = 1e3 * total / k
     row["ticks"] = k
     if prof is not None:
-        row["top"] = {role: _top(window["s0"], window["s1"], role, k) for role in roles if role != "other"}
+        by = "cum" if os.environ.get(PROFILE_ENV) == "cum" else "own"
+        row["top"] = {role: _top(window["s0"], window["s1"], role, k, 45 if by == "cum" else 16, by=by)
+                      for role in roles if role != "other"}
     return row
 
 

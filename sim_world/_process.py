@@ -57,6 +57,8 @@ class WorldProcess(Node):
         # its latest), under _cond
         self._cmds = CommandTable(n, sc.lie_group().dim)
         self._alive = set(range(n))
+        self._alive_rev = 0  # bumped at every change of _alive (under _cond): _alive_ids is made once per change
+        self._alive_ids_at: tuple[int, np.ndarray | None] = (-1, None)
         self._joined: set[int] = set()
         self.tick = 0
         self.checkpoint = checkpoint
@@ -144,20 +146,39 @@ class WorldProcess(Node):
                 # while the run ticks: once the last tick is done, agents leave as the run stops
                 self.counters["agents lost"] += len(self._alive.intersection(went))
             self._alive.difference_update(went)
+            self._alive_rev += 1
             self._cond.notify_all()
 
     # -- one tick ----------------------------------------------------------------------------------
-    def _publish_poses(self, alive: set[int]) -> None:
+    def _alive_ids(self) -> np.ndarray:
+        """Under _cond: the agents alive, increasing (shared: never written to)."""
+        rev, ids = self._alive_ids_at
+        if rev != self._alive_rev or ids is None:
+            ids = _ids(self._alive)
+            ids.flags.writeable = False
+            self._alive_ids_at = (self._alive_rev, ids)
+        return ids
+
+    def _kill_scripted(self) -> None:
+        """Under _cond: a scripted `kill` removes the agent at its tick, in the world as in every agent and the
+        reference."""
+        killed = self.schedule.killed_at(self.tick)
+        if killed and not self._alive.isdisjoint(killed):
+            self._alive -= killed
+            self._alive_rev += 1
+
+    def _publish_poses(self, alive: np.ndarray) -> None:
+        """The tick's poses (or sensings) to each block, of its agents among `alive` (increasing ids)."""
         t_s = self.tick * self.scenario.dt_s
         with self._cond:
             blocks = sorted(self._blocks)
         served = 0
         sensed = None
         if self.sensor is not None:
-            sensed = self.sensor.sense(self.g, self.tick, receivers=np.array(sorted(alive), dtype=np.intp))
+            sensed = self.sensor.sense(self.g, self.tick, receivers=alive.astype(np.intp))
             self._sensed_pairs = sensed.edges[:, ::-1]  # (k, j), for the truth feed
         for lo, hi in blocks:
-            ids = np.array([k for k in range(lo, hi + 1) if k in alive], dtype=np.intp)
+            ids = alive[np.searchsorted(alive, lo):np.searchsorted(alive, hi, side="right")].astype(np.intp)
             if not len(ids):
                 continue
             served += len(ids)
@@ -184,56 +205,55 @@ class WorldProcess(Node):
         rows = rows.astype(np.intp)
         return SensedRows(self.tick, t_s, ids, stop - start, sensed.edges[rows, 0], sensed.lam[rows])
 
-    def _advance(self, xi: np.ndarray, alive: set[int], edges: np.ndarray) -> None:
-        """Publish the tick's truth (`edges`: (E, 2) (k, j), by k) and integrate it."""
+    def _advance(self, xi: np.ndarray, alive: np.ndarray, edges: np.ndarray) -> None:
+        """Publish the tick's truth (`alive`: increasing ids; `edges`: (E, 2) (k, j), by k) and integrate it."""
         n = self.n
-        tick = TruthRows(self.tick, self.tick * self.scenario.dt_s, self.g, xi, _ids(alive), edges, self._sensed_pairs)
+        tick = TruthRows(self.tick, self.tick * self.scenario.dt_s, self.g, xi, alive, edges, self._sensed_pairs)
         self._tick_pub.put(self.channels["tick"].encode(tick, key=self.keys.world_tick))
         # An agent that is gone does not move: its row keeps its last pose.
         moving = np.zeros(n, dtype=bool)
-        moving[list(alive)] = True
+        moving[alive] = True
         self.g = world_step(self.group, self.g, xi, moving, dt_s=self.scenario.dt_s)
         self.tick += 1
         self._maybe_checkpoint(alive)
 
-    def _maybe_checkpoint(self, alive: set[int]) -> None:
+    def _maybe_checkpoint(self, alive: np.ndarray) -> None:
         """A few times a second, the state a restarted world resumes from (written atomically)."""
         now = time.monotonic()
         if self.checkpoint is None or now - self._last_checkpoint < _CHECKPOINT_EVERY_S:
             return
         self._last_checkpoint = now
         tmp = self.checkpoint.with_name(self.checkpoint.name + ".tmp.npz")
-        np.savez(tmp, tick=self.tick, g=self.g, alive=np.array(sorted(alive), dtype=np.int64))
+        np.savez(tmp, tick=self.tick, g=self.g, alive=alive.astype(np.int64))
         os.replace(tmp, self.checkpoint)
 
     def run_lockstep(self) -> None:
         sc = self.scenario
         stall = sc.runtime.stall_timeout_s
         while self.tick < sc.n_steps and not self.stopped.is_set():
-            # a scripted `kill` removes the agent at its tick, in the world as in every agent and the reference
-            self._alive -= self.schedule.killed_at(self.tick)
             with self._cond:
-                alive = set(self._alive)
+                self._kill_scripted()
+                alive = self._alive_ids()
             self._publish_poses(alive)
             with self._cond:
-                ok = self._cond.wait_for(lambda: self._cmds.have[_ids(self._alive)].all() or self.stopped.is_set(),
+                ok = self._cond.wait_for(lambda: self._cmds.have[self._alive_ids()].all() or self.stopped.is_set(),
                                          timeout=stall)
                 if self.stopped.is_set():
                     return
                 if not ok:
-                    ids = _ids(self._alive)
+                    ids = self._alive_ids()
                     missing = ids[~self._cmds.have[ids]]
                     self.counters["stalls"] += 1
                     self.event("stall", f"tick {self.tick}: no command from {agents_text(missing)} within {stall:g} s",
                                t_s=self.tick * sc.dt_s)
                     return
-                ids = _ids(self._alive)
+                ids = self._alive_ids()
                 ids = ids[self._cmds.have[ids]]
                 xi = np.zeros((self.n, self.group.dim))
                 xi[ids] = self._cmds.xi[ids]
                 edges = self._cmds.edges(ids)
                 self._cmds.clear()
-            self._advance(xi, set(ids.tolist()), edges)
+            self._advance(xi, ids, edges)
         self.event("done", f"{self.tick} ticks", t_s=self.tick * sc.dt_s)
 
     def run_realtime(self) -> None:
@@ -244,8 +264,8 @@ class WorldProcess(Node):
         start = time.monotonic() - self.tick * period  # a resumed world keeps the run's tick pacing
         while self.tick < sc.n_steps and not self.stopped.is_set():
             with self._cond:
-                self._alive -= self.schedule.killed_at(self.tick)
-                alive = set(self._alive)
+                self._kill_scripted()
+                alive = self._alive_ids()
             self._publish_poses(alive)
             # The agents have the rest of the period to answer pose(t); their answers drive [t, t + 1), as in
             # lockstep, when they keep up.
@@ -261,7 +281,7 @@ class WorldProcess(Node):
                     # far behind (a starved host): pace from now on instead of bursting to catch up
                     start = time.monotonic() - (self.tick + 1) * period
                     self.counters["schedule re-based"] += 1
-            ids = _ids(alive)
+            ids = alive
             xi = np.array(rest, dtype=float)
             with self._cond:
                 fresh = self._cmds.have[ids] & (time.monotonic() - self._cmds.at_s[ids] <= hold)
