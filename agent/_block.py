@@ -204,6 +204,9 @@ class BlockController:
         # realtime, per-link path: (j, k) → (tick, payload) of the state held before the latest (delay compensation)
         self._before_link: dict[tuple[int, int], tuple] = {}
         self.agent_counters = {int(k): Counter() for k in self.ids}
+        # the counters `count` adds to a whole block's agents each tick: name → (per-agent counts, counted at all),
+        # rows by agent − lo (a Python loop over 2,500 Counters a tick cost more than the tick's pose check)
+        self._bulk: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.counters: Counter = Counter()  # the block's own (not any agent's)
         self._prepared: dict[int, _Edges] = {}
         self._uses: dict[int, tuple[_Edges, int]] = {}  # id → (prepared edge set, ticks it was used whole)
@@ -254,8 +257,20 @@ class BlockController:
 
     def count(self, agents, name: str, n: int = 1) -> None:
         """Add `n` to counter `name` of each of `agents` (what the shell sees: deadline misses, …)."""
-        for k in np.asarray(agents).tolist():
-            self.agent_counters[k][name] += n
+        rows = np.asarray(agents, dtype=np.intp).reshape(-1) - self.lo
+        got = self._bulk.get(name)
+        if got is None:
+            got = self._bulk[name] = (np.zeros(len(self.ids), dtype=np.int64), np.zeros(len(self.ids), dtype=bool))
+        np.add.at(got[0], rows, n)
+        got[1][rows] = True
+
+    def counters_of(self, k: int) -> dict[str, int]:
+        """Agent k's counters (the ones `count` added and the block's own per-agent ones)."""
+        out = dict(self.agent_counters[k])
+        for name, (counts, counted) in self._bulk.items():
+            if counted[k - self.lo]:
+                out[name] = out.get(name, 0) + int(counts[k - self.lo])
+        return out
 
     def states_for(self, tick: int, agents: np.ndarray, g_k: np.ndarray, *, stamp_ns: int = 0) -> StateRows:
         """The states `agents` send at `tick` from their poses `g_k`; seq is the tick (the shell numbers what it
@@ -813,4 +828,4 @@ class BlockController:
                              "zenoh_dropped": int(self._zenoh_dropped[j]), "channel": self.link_channel_counts(j, k)}
             if self.relative:
                 links[str(j)]["sensed"] = int(self._sensed[e])
-        return {"counters": dict(self.agent_counters[k]), "links": links}
+        return {"counters": self.counters_of(k), "links": links}

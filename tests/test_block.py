@@ -282,3 +282,17 @@ def test_a_realtime_step_after_skipped_ticks_takes_their_consensus_inside_the_st
         assert step.used.tolist() == [[0, 1], [2, 1]]
         np.testing.assert_allclose(step.xi, xi_want, atol=1e-12)
         np.testing.assert_allclose(c.aux[[1]], aux_want, atol=1e-12)
+
+
+def test_counts_of_a_block_s_agents_land_in_each_agent_s_report():
+    sc = _scenario("tc_general")
+    c = BlockController(sc, range(2, 6), clock="realtime")
+    c.count(c.ids, "commands sent")
+    c.count(c.ids, "commands sent")
+    c.count(np.array([3, 5]), "deadline misses", 2)
+    c.count([4], "deadline misses")
+    c.agent_counters[4]["neighbour states too old"] += 1  # a counter of the block's own, kept alongside
+    got = {k: c.agent_report(k)["counters"] for k in range(2, 6)}
+    assert got == {2: {"commands sent": 2}, 3: {"commands sent": 2, "deadline misses": 2},
+                   4: {"commands sent": 2, "deadline misses": 1, "neighbour states too old": 1},
+                   5: {"commands sent": 2, "deadline misses": 2}}
