@@ -55,10 +55,12 @@ _FLUSH_PERIOD_S = 0.5
 
 
 def _digest(*arrays: np.ndarray) -> int:
-    h = hashlib.blake2b(digest_size=8)
+    """64 bits of SHA-1 over the arrays' bytes: whether a row written changed (no adversary here; SHA-1 is the
+    fastest of hashlib's well-mixed hashes, ~2× blake2b, and a tick's rows of 10,000 agents are ~3 MB)."""
+    h = hashlib.sha1()
     for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return int.from_bytes(h.digest(), "little") or 1  # 0 marks a tick not written
+        h.update(np.ascontiguousarray(a).reshape(-1).view(np.uint8))  # the buffer itself, not a copy of it
+    return int.from_bytes(h.digest()[:8], "little") or 1  # 0 marks a tick not written
 
 
 def _row_digest(b: TickBatch, i: int) -> int:
