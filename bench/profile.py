@@ -32,6 +32,9 @@ PROFILE_ENV = "LIESWARM_BENCH_PROFILE"
 LAW_ENV = "LIESWARM_BENCH_PROFILE_LAW"
 _N, _BLOCKS = 10_000, 4
 _SKIP = 5  # start-up ticks left out (first allocations, the recorder's first frames)
+# and the last ones: the probe hears ticks through a bus thread of its own, which may trail the run by a few ticks
+# under load, and the window must close before the blocks' end-of-run reports
+_TAIL = 12
 
 
 def _role(name: str) -> str:
@@ -39,6 +42,8 @@ def _role(name: str) -> str:
                          ("bus-coordinator", "coordinator"), ("MainThread", "coordinator")):
         if name.startswith(prefix):
             return role
+    if name.startswith("native "):
+        return "other"
     for prefix in ("node-agents-", "bus-agents-", "host-"):
         if name.startswith(prefix):
             block = name[len(prefix):].removesuffix("-outbox")
@@ -114,17 +119,30 @@ def _top(before: dict, after: dict, role: str, ticks: int, n: int = 16, *, by: s
     return "\n".join(lines)
 
 
+def _native_threads() -> dict[int, tuple[str, float]]:
+    """Every thread of this process: id → (its name in the OS, CPU seconds so far), from /proc."""
+    out, tick_s = {}, 1.0 / os.sysconf("SC_CLK_TCK")
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            stat = Path(f"/proc/self/task/{tid}/stat").read_text()
+        except OSError:  # it has ended
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[int(tid)] = stat[stat.index("(") + 1:stat.rindex(")")], (int(fields[11]) + int(fields[12])) * tick_s
+    return out
+
+
 def _scenario(law: str):
     import msgspec
 
     from bench.scale import _LARGE, _sc
 
     name, graph = next((name, graph) for tag, name, graph, _ in _LARGE if tag == law)
-    sc = _sc(_N, 3.0, name, graph)
+    sc = _sc(_N, 4.0, name, graph)
     return msgspec.structs.replace(sc, seed=20261218)
 
 
-def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float = 3.0) -> dict:
+def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float = 4.0) -> dict:
     """{role: CPU-ms per tick} over the steady window, and "ticks"; with `profile`, "top": {role: text}."""
     import msgspec
 
@@ -143,12 +161,16 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
             cond.notify_all()
 
     def cpu_by_thread() -> dict[str, float]:
-        out = {}
+        out, python = {}, set()
         for t in threading.enumerate():
             try:
                 out[t.name] = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+                python.add(t.native_id)
             except (OSError, TypeError):  # the thread has ended
                 continue
+        for tid, (comm, cpu_s) in _native_threads().items():  # the recorder's encoder, allocator threads, ...
+            if tid not in python:
+                out[f"native {comm}"] = out.get(f"native {comm}", 0.0) + cpu_s
         return out
 
     def watch(first: int, last: int) -> None:
@@ -163,16 +185,19 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
     prof = _Profiled() if profile else None
     sub = probe.subscribe("swarm/*/world/tick", on_tick)
     n_steps = sc.n_steps
-    watcher = threading.Thread(target=watch, args=(_SKIP, n_steps - 2), name="probe-watch", daemon=True)
+    watcher = threading.Thread(target=watch, args=(_SKIP, n_steps - _TAIL), name="probe-watch", daemon=True)
     watcher.start()
     out_dir = Path(tempfile.mkdtemp(prefix="lieswarm-bench-profile-"))
     try:
         if prof is not None:
             prof.__enter__()
+            main = prof.profiles.setdefault("MainThread", cProfile.Profile(time.thread_time))
+            main.enable()
         result = run_in_process(sc, agents_per_process=_N // _BLOCKS, out_dir=out_dir, launcher=launcher,
                                 recording=RecordingOptions(record=True, ghost=False), quiet=True)
     finally:
         if prof is not None:
+            prof.profiles["MainThread"].disable()
             prof.__exit__()
         sub.undeclare()
         probe.close()
@@ -188,8 +213,11 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
             continue
         roles[_role(name)] = roles.get(_role(name), 0.0) + c1 - t0.get(name, 0.0)
     total = window["p1"] - window["p0"]
+    native = {name: c1 - t0.get(name, 0.0) for name, c1 in t1.items() if name.startswith("native ")}
     roles["other"] = roles.get("other", 0.0) + total - sum(roles.values())
     row = {role: 1e3 * s / k for role, s in sorted(roles.items())}
+    row["other, by native thread"] = ", ".join(f"{name[7:]} {1e3 * s / k:.1f}" for name, s in
+                                               sorted(native.items(), key=lambda kv: -kv[1]) if s > 0)
     row["total"] = 1e3 * total / k
     row["ticks"] = k
     if prof is not None:
@@ -202,10 +230,13 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
 def run(quick: bool) -> list[dict]:
     law = os.environ.get(LAW_ENV, "se3-random")
     profile = bool(os.environ.get(PROFILE_ENV))
-    got = measure(law, profile=profile, duration_s=2.0 if quick else 3.0)
+    got = measure(law, profile=profile, duration_s=3.0 if quick else 4.0)
     top = got.pop("top", {})
     ticks = got.pop("ticks")
+    native = got.pop("other, by native thread")
     rows = [{"role": role, "CPU-ms / tick": round(ms, 2), "ticks": ticks, "law": law} for role, ms in got.items()]
+    rows.append({"role": "other, by native thread (clock ticks: 10 ms)", "CPU-ms / tick": None, "ticks": ticks,
+                 "law": native})
     for role, text in top.items():
         print(f"\n== {role} (cProfile, the steady window) ==\n{text}")
     return rows
