@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 
 from coordinator._collector import Collector
 from swarm.node import Node
@@ -24,6 +25,7 @@ class Status:
         self.last = 0.0
         self.text = ""  # the newest status line
         self.printed = ""  # the newest one a non-terminal was given
+        self._later: str | Callable[[], str] | None = None  # the newest one given and not shown yet
 
     def echo(self, text: str) -> None:
         if self.quiet:
@@ -32,23 +34,32 @@ class Status:
             sys.stderr.write("\r\033[K")
         print(text, file=sys.stderr, flush=True)
 
-    def update(self, text: str, *, force: bool = False) -> None:
+    def update(self, text: str | Callable[[], str], *, force: bool = False) -> None:
+        """Show `text` (a terminal: at most every 0.1 s; a log: every 5 s). A callable is called only when its
+        line is shown: a status line reads the run's error, which costs milliseconds at 10,000 agents."""
         if not self.enabled:
             return
-        self.text = text
         now = time.monotonic()
+        if not (force or now - self.last > (0.1 if self.tty else 5.0)):
+            self._later = text
+            return
+        self._later = None
+        text = text() if callable(text) else text
+        self.text = text
         if self.tty:
-            if force or now - self.last > 0.1:
-                sys.stderr.write("\r\033[K" + text)
-                sys.stderr.flush()
-                self.last = now
-        elif text and (force or now - self.last > 5.0):  # "" clears a terminal's line: nothing to log
+            sys.stderr.write("\r\033[K" + text)
+            sys.stderr.flush()
+            self.last = now
+        elif text:  # "" clears a terminal's line: nothing to log
             print(text, file=sys.stderr, flush=True)
             self.last, self.printed = now, text
 
     def finish(self) -> None:
         if not self.enabled:
             return
+        if self._later is not None:  # the newest line, never shown
+            self.text = self._later() if callable(self._later) else self._later
+            self._later = None
         if self.tty:
             sys.stderr.write("\n")
         elif self.text and self.text != self.printed:

@@ -171,7 +171,7 @@ class Supervisor:
                 if now - last_trim > 10.0:
                     trim_heap()
                     last_trim = now
-            self.status.update(status_line(sc, col, node, rate))
+            self.status.update(lambda rate=rate: status_line(sc, col, node, rate))  # made only when shown
             col.done.wait(0.1)
         # the end (100 % when it completed), at the run's mean rate: a run shorter than a rate window has no other
         if col.done.is_set() and not failure:

@@ -146,3 +146,4 @@ def test_link_latency_from_arrays_is_the_entry_by_entry_rule(n):
     np.testing.assert_array_equal(got.ticks, want.ticks)
     np.testing.assert_array_equal(got.mean_max, want.mean_max)
     assert link_latency([], links).unknown == 0
+

@@ -335,6 +335,7 @@ class LinkStates:
         self.link_k = np.array([e[1] for e in self.links], dtype=np.intp)
         self._keys = self.link_j * self.n + self.link_k  # sorted, as the links are
         self._masks: dict[bytes, np.ndarray] = {}
+        self._by_id: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id → (an edge array asked for, its mask)
         self.live = LinkFaults()
         self._queued: list[tuple[int, object]] = []  # (from tick, Fault) of live faults not applied yet
 
@@ -375,6 +376,11 @@ class LinkStates:
         return nominal, up, lossy, failed
 
     def _edge_mask(self, edges: np.ndarray) -> np.ndarray:
+        # a schedule gives the same array for every tick of one graph: found by identity first, without the copy
+        # and hash of its bytes (40,000 edges: 0.6 MB, twice a tick)
+        same = self._by_id.get(id(edges))
+        if same is not None and same[0] is edges:
+            return same[1]
         key = np.asarray(edges, dtype=np.intp).tobytes()
         m = self._masks.get(key)
         if m is None:
@@ -384,6 +390,9 @@ class LinkStates:
                 at = self.positions(e[:, 0], e[:, 1])
                 m[at[at >= 0]] = True
             self._masks[key] = m
+        if len(self._by_id) >= 16:  # arrays made per tick (a faulted schedule's) come and go
+            self._by_id.clear()
+        self._by_id[id(edges)] = (edges, m)  # holding `edges`: its id cannot be reused while kept
         return m
 
     def positions(self, j, k) -> np.ndarray:
