@@ -431,7 +431,7 @@ class BlockController:
         if not late:
             return []
         skip = set(dead) | self.schedule.killed_at(tick)
-        return [j for j in late if j not in skip]
+        return [j for j in late if j not in skip] if skip else late
 
     def step(self, tick: int, agents: np.ndarray, g_k: np.ndarray | None, *, now_ns: int = 0, now_s: float = 0.0,
              dead=frozenset(), increment: bool = False, sensed: SensedEdges | None = None,

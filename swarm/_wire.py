@@ -496,7 +496,7 @@ class Channel(Generic[M]):
     def _batch_reason(self, msg, block: tuple[int, int] | None) -> str | None:
         """A message of tuples about the agents of a block (LinkStats): ids increasing, in the block, in range."""
         agents = msg.agents
-        if any(b <= a for a, b in itertools.pairwise(agents)):
+        if _decreasing_somewhere(agents):
             return "agent ids not increasing"
         if agents and block is not None and not (block[0] <= agents[0] and agents[-1] <= block[1]):
             return "agent id outside the key's block"
@@ -598,6 +598,18 @@ def _links_values_reason(agents, sources, delivered, latency_ms, latency_max_ms,
     first = [int(owner[np.argmax(b)]) if b.any() else len(n_src) for b in bad]
     at = min(first)
     return None if at == len(n_src) else _LINK_REASONS[first.index(at)]
+
+
+def _decreasing_somewhere(ids: tuple[int, ...]) -> bool:
+    """Whether some id is not above the one before it: over an array for many (a block's 2,500 receivers)."""
+    if len(ids) > _FEW_ROWS:
+        try:
+            a = np.fromiter(ids, dtype=np.int64, count=len(ids))
+        except OverflowError:  # beyond int64: compared as Python ints below
+            pass
+        else:
+            return bool((a[1:] <= a[:-1]).any())
+    return any(b <= a for a, b in itertools.pairwise(ids))
 
 
 def parse_secret(value: str, *, source: str) -> bytes | None:

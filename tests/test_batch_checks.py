@@ -147,3 +147,17 @@ def test_link_latency_from_arrays_is_the_entry_by_entry_rule(n):
     np.testing.assert_array_equal(got.mean_max, want.mean_max)
     assert link_latency([], links).unknown == 0
 
+
+
+def test_a_large_link_report_s_receivers_must_increase():
+    from swarm._wire import _decreasing_somewhere
+
+    rng = np.random.default_rng(SEED)
+    for _ in range(200):
+        ids = np.sort(rng.choice(10**6, 30, replace=False)).tolist()
+        if rng.random() < 0.5:
+            i = int(rng.integers(1, 30))
+            ids[i] = ids[i - 1] - int(rng.integers(0, 2))  # a repeat or a step back
+        want = any(b <= a for a, b in zip(ids, ids[1:], strict=False))
+        assert _decreasing_somewhere(tuple(ids)) == want
+    assert _decreasing_somewhere((*range(20), 2**70, 5)) and not _decreasing_somewhere((*range(20), 2**70))
