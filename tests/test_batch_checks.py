@@ -4,6 +4,7 @@ latency. A large swarm's messages take the array form, small ones the per-row on
 
 from __future__ import annotations
 
+import itertools
 from collections import defaultdict
 
 import numpy as np
@@ -158,6 +159,24 @@ def test_a_large_link_report_s_receivers_must_increase():
         if rng.random() < 0.5:
             i = int(rng.integers(1, 30))
             ids[i] = ids[i - 1] - int(rng.integers(0, 2))  # a repeat or a step back
-        want = any(b <= a for a, b in zip(ids, ids[1:], strict=False))
+        want = any(b <= a for a, b in itertools.pairwise(ids))
         assert _decreasing_somewhere(tuple(ids)) == want
     assert _decreasing_somewhere((*range(20), 2**70, 5)) and not _decreasing_somewhere((*range(20), 2**70))
+
+
+def test_delivery_windows_by_running_sums_are_the_prefix_sums():
+    """DeliveryRatio's window counts, batch after batch (some shorter than the window, some longer)."""
+    from coordinator.recording._scene import _window_sums
+
+    rng = np.random.default_rng(SEED)
+    W, E = 7, 13
+    kept = np.zeros((0, 2, E), dtype=bool)
+    for B in [1, 3, 12, 2, 7, 1, 20]:
+        hist = np.concatenate([kept, rng.random((B, 2, E)) < 0.6])
+        cs = np.concatenate([np.zeros((1, 2, E)), np.cumsum(hist, axis=0)], axis=0)
+        ends = np.arange(len(kept) + 1, len(hist) + 1)
+        starts = np.maximum(0, ends - W)
+        nom, got = _window_sums(hist, len(kept), W)
+        np.testing.assert_array_equal(nom, cs[ends, 0] - cs[starts, 0])
+        np.testing.assert_array_equal(got, cs[ends, 1] - cs[starts, 1])
+        kept = hist[-(W - 1):]
