@@ -11,7 +11,9 @@ Python thread accounts for: the recorder's native encoder threads, the interpret
 
 `LIESWARM_BENCH_PROFILE=1` (`=cum`): besides, each thread runs under cProfile (timed by its CPU clock) and the top
 functions of each role over the window by own (cumulative) time are printed; the figures then include cProfile's
-own cost. `LIESWARM_BENCH_PROFILE_LAW=so3-ring`: the scale suite's other 10,000 row. `python -m bench profile`.
+own cost. `LIESWARM_BENCH_PROFILE_LAW=so3-ring`: the scale suite's other 10,000 row. `LIESWARM_BENCH_PROFILE_CLOCK=
+realtime`: the 20 Hz clock (in one process the run falls behind it, and the blocks step over skipped ticks).
+`python -m bench profile`.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ TITLE = "Profile: CPU-ms per world tick by role, 10,000 agents in four hosted bl
 
 PROFILE_ENV = "LIESWARM_BENCH_PROFILE"
 LAW_ENV = "LIESWARM_BENCH_PROFILE_LAW"
+CLOCK_ENV = "LIESWARM_BENCH_PROFILE_CLOCK"
 _N, _BLOCKS = 10_000, 4
 _SKIP = 5  # start-up ticks left out (first allocations, the recorder's first frames)
 # and the last ones: the probe hears ticks through a bus thread of its own, which may trail the run by a few ticks
@@ -142,7 +145,8 @@ def _scenario(law: str):
     return msgspec.structs.replace(sc, seed=20261218)
 
 
-def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float = 4.0) -> dict:
+def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float = 4.0,
+            clock: str = "lockstep") -> dict:
     """{role: CPU-ms per tick} over the steady window, and "ticks"; with `profile`, "top": {role: text}."""
     import msgspec
 
@@ -193,7 +197,7 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
             prof.__enter__()
             main = prof.profiles.setdefault("MainThread", cProfile.Profile(time.thread_time))
             main.enable()
-        result = run_in_process(sc, agents_per_process=_N // _BLOCKS, out_dir=out_dir, launcher=launcher,
+        result = run_in_process(sc, clock=clock, agents_per_process=_N // _BLOCKS, out_dir=out_dir, launcher=launcher,
                                 recording=RecordingOptions(record=True, ghost=False), quiet=True)
     finally:
         if prof is not None:
@@ -230,11 +234,13 @@ def measure(law: str = "se3-random", *, profile: bool = False, duration_s: float
 def run(quick: bool) -> list[dict]:
     law = os.environ.get(LAW_ENV, "se3-random")
     profile = bool(os.environ.get(PROFILE_ENV))
-    got = measure(law, profile=profile, duration_s=3.0 if quick else 4.0)
+    clock = os.environ.get(CLOCK_ENV, "lockstep")
+    got = measure(law, profile=profile, duration_s=3.0 if quick else 4.0, clock=clock)
     top = got.pop("top", {})
     ticks = got.pop("ticks")
     native = got.pop("other, by native thread")
-    rows = [{"role": role, "CPU-ms / tick": round(ms, 2), "ticks": ticks, "law": law} for role, ms in got.items()]
+    rows = [{"role": role, "CPU-ms / tick": round(ms, 2), "ticks": ticks, "law": f"{law}, {clock}"}
+            for role, ms in got.items()]
     rows.append({"role": "other, by native thread (clock ticks: 10 ms)", "CPU-ms / tick": None, "ticks": ticks,
                  "law": native})
     for role, text in top.items():
