@@ -409,7 +409,7 @@ class Channel(Generic[M]):
         if self.secret is not None:
             self._mac = hmac.new(self.secret, digestmod="sha256")
 
-    def _tag(self, key: str, body: bytes) -> bytes:
+    def _tag(self, key: str, body: bytes | memoryview) -> bytes:
         """HMAC-SHA256(secret, key ‖ 0 ‖ body), truncated. The state after the secret and the key is made once per
         key and copied per message, so a message hashes only its body (a fresh hmac.new pads and hashes the secret
         and the key every time)."""
@@ -443,7 +443,8 @@ class Channel(Generic[M]):
 
     def decode(self, payload: bytes, *, key: str = "") -> M | None:
         if self.secret is not None:
-            body, tag = payload[:-TAG_BYTES], payload[-TAG_BYTES:]
+            # a view of the body, not a copy of it (a block's state batch is 0.5 MB, the world's tick 1.7 MB)
+            body, tag = memoryview(payload)[:-TAG_BYTES], payload[-TAG_BYTES:]
             if len(payload) <= TAG_BYTES or not hmac.compare_digest(tag, self._tag(key, body)):
                 return self._reject(key, "bad signature")
             payload = body
