@@ -409,7 +409,7 @@ class Channel(Generic[M]):
         if self.secret is not None:
             self._mac = hmac.new(self.secret, digestmod="sha256")
 
-    def _tag(self, key: str, body: bytes) -> bytes:
+    def _tag(self, key: str, body: bytes | memoryview) -> bytes:
         """HMAC-SHA256(secret, key ‖ 0 ‖ body), truncated. The state after the secret and the key is made once per
         key and copied per message, so a message hashes only its body (a fresh hmac.new pads and hashes the secret
         and the key every time)."""
@@ -443,7 +443,8 @@ class Channel(Generic[M]):
 
     def decode(self, payload: bytes, *, key: str = "") -> M | None:
         if self.secret is not None:
-            body, tag = payload[:-TAG_BYTES], payload[-TAG_BYTES:]
+            # a view of the body, not a copy of it (a block's state batch is 0.5 MB, the world's tick 1.7 MB)
+            body, tag = memoryview(payload)[:-TAG_BYTES], payload[-TAG_BYTES:]
             if len(payload) <= TAG_BYTES or not hmac.compare_digest(tag, self._tag(key, body)):
                 return self._reject(key, "bad signature")
             payload = body
@@ -496,7 +497,7 @@ class Channel(Generic[M]):
     def _batch_reason(self, msg, block: tuple[int, int] | None) -> str | None:
         """A message of tuples about the agents of a block (LinkStats): ids increasing, in the block, in range."""
         agents = msg.agents
-        if any(b <= a for a, b in itertools.pairwise(agents)):
+        if _decreasing_somewhere(agents):
             return "agent ids not increasing"
         if agents and block is not None and not (block[0] <= agents[0] and agents[-1] <= block[1]):
             return "agent id outside the key's block"
@@ -539,6 +540,79 @@ def run_secret(*, required: bool = True) -> bytes | None:
     return parse_secret(value, source=f"${SECRET_ENV}")
 
 
+def _rotations_ok(g: np.ndarray, k: int, *, tol: float) -> bool:
+    """Whether every rotation block R (the top-left k×k, k = 2 or 3) of a stack of poses g (K, d, d) has
+    |RRᵀ − I| ≤ tol on its upper triangle (RRᵀ is symmetric) and det R ≥ 0: the rule a single pose is checked by
+    (`rotation_ok` in channels_for), over the stack's columns at once. The row dot products and the determinant
+    are written out: a batched matmul and LAPACK's det cost ~40× more on a stack of 3×3s."""
+    a, b = g[:, 0, :k], g[:, 1, :k]
+    if k == 2:
+        dev = np.stack([np.einsum("ij,ij->i", a, a) - 1.0, np.einsum("ij,ij->i", b, b) - 1.0,
+                        np.einsum("ij,ij->i", a, b)])
+        det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    else:
+        c = g[:, 2, :k]
+        dev = np.stack([np.einsum("ij,ij->i", a, a) - 1.0, np.einsum("ij,ij->i", b, b) - 1.0,
+                        np.einsum("ij,ij->i", c, c) - 1.0, np.einsum("ij,ij->i", a, b),
+                        np.einsum("ij,ij->i", a, c), np.einsum("ij,ij->i", b, c)])
+        det = (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) - a[:, 1] * (b[:, 0] * c[:, 2] - b[:, 2] * c[:, 0])
+               + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
+    return not (np.abs(dev).max(initial=0.0) > tol or (det < 0).any())
+
+
+_LINK_REASONS = ("neighbour id", "negative counter", "latency not finite and ≥ 0")
+
+
+def _links_reason(agents, sources, delivered, latency_ms, latency_max_ms, *, n_agents) -> str | None:
+    """A LinkStats message's first failing receiver's reason, one receiver at a time (a few receivers)."""
+    for k, src, got, mean, peak in zip(agents, sources, delivered, latency_ms, latency_max_ms, strict=True):
+        if not len(src) == len(got) == len(mean) == len(peak):
+            return "links length"
+        if any(not 0 <= j < n_agents or j == k for j in src):
+            return _LINK_REASONS[0]
+        if any(c < 0 for c in got):
+            return _LINK_REASONS[1]
+        if not _finite(mean) or not _finite(peak) or any(x < 0 for x in (*mean, *peak)):
+            return _LINK_REASONS[2]
+    return None
+
+
+def _links_values_reason(agents, sources, delivered, latency_ms, latency_max_ms, n_src: np.ndarray, *,
+                         n_agents) -> str | None:
+    """`_links_reason` over receivers whose fields have `n_src` entries each, flattened: the first receiver with a
+    bad entry gives its first reason. Raises OverflowError for an integer beyond int64."""
+    chain = itertools.chain.from_iterable
+    total = int(n_src.sum())
+    if not total:
+        return None
+    owner = np.repeat(np.arange(len(n_src)), n_src)  # each entry's receiver, by position
+
+    def flat(field, dtype) -> np.ndarray:
+        return np.fromiter(chain(field), dtype=dtype, count=total)
+
+    src = flat(sources, np.int64)
+    receiver = np.fromiter(agents, dtype=np.int64, count=len(n_src))[owner]
+    mean, peak = flat(latency_ms, np.float64), flat(latency_max_ms, np.float64)
+    bad = ((src < 0) | (src >= n_agents) | (src == receiver),
+           flat(delivered, np.int64) < 0,
+           ~np.isfinite(mean) | ~np.isfinite(peak) | (mean < 0) | (peak < 0))
+    first = [int(owner[np.argmax(b)]) if b.any() else len(n_src) for b in bad]
+    at = min(first)
+    return None if at == len(n_src) else _LINK_REASONS[first.index(at)]
+
+
+def _decreasing_somewhere(ids: tuple[int, ...]) -> bool:
+    """Whether some id is not above the one before it: over an array for many (a block's 2,500 receivers)."""
+    if len(ids) > _FEW_ROWS:
+        try:
+            a = np.fromiter(ids, dtype=np.int64, count=len(ids))
+        except OverflowError:  # beyond int64: compared as Python ints below
+            pass
+        else:
+            return bool((a[1:] <= a[:-1]).any())
+    return any(b <= a for a, b in itertools.pairwise(ids))
+
+
 def parse_secret(value: str, *, source: str) -> bytes | None:
     """A run secret written as hex (at least 32 digits, 16 bytes); "" turns authentication off, deliberately.
     `source` names where the value came from (the variable, a run.json) in the one-line error."""
@@ -563,7 +637,6 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
     d2, algebra_dim = d * d, n
     d_state = 0 if relative else d  # the pose a state carries: none with relative sensing
     k = group.space_dim
-    eye = np.eye(k)
     tol = 1e-6
     bottom = np.array([float(i == d - 1) for i in range(d)]) if d > k else None
     bottom_row = None if bottom is None else bottom.tolist()
@@ -596,10 +669,8 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
                                                                                    strict=True)):
                     return "invalid pose"
             return None
-        if k:
-            R = g[:, :k, :k]
-            if np.abs(R @ np.swapaxes(R, 1, 2) - eye).max() > tol or (np.linalg.det(R) < 0).any():
-                return "invalid pose"
+        if k and not _rotations_ok(g, k, tol=tol):
+            return "invalid pose"
         if bottom is not None and np.abs(g[:, -1] - bottom).max() > tol:
             return "invalid pose"
         return None
@@ -791,21 +862,22 @@ def channels_for(group: type[LieGroup], *, n_agents: int, aux_dim: int, secret: 
                                                alive, *pairs)
 
     def links_ok(msg) -> str | None:
-        # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver
+        # per receiver, one entry per in-link in every per-link field; sources in range, never the receiver; the
+        # reason of the first receiver that fails
         count = len(msg.agents)
-        if any(len(getattr(msg, f)) != count for f in ("sources", "delivered", "latency_ms", "latency_max_ms")):
+        fields = (msg.sources, msg.delivered, msg.latency_ms, msg.latency_max_ms)
+        if any(len(f) != count for f in fields):
             return "links length"
-        for k, src, got, mean, peak in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
-                                           msg.latency_max_ms, strict=True):
-            if not len(src) == len(got) == len(mean) == len(peak):
-                return "links length"
-            if any(not 0 <= j < n_agents or j == k for j in src):
-                return "neighbour id"
-            if any(c < 0 for c in got):
-                return "negative counter"
-            if not _finite(mean) or not _finite(peak) or any(x < 0 for x in (*mean, *peak)):
-                return "latency not finite and ≥ 0"
-        return None
+        if count <= _FEW_ROWS:
+            return _links_reason(msg.agents, *fields, n_agents=n_agents)
+        lens = [np.fromiter(map(len, f), dtype=np.int64, count=count) for f in fields]
+        uneven = np.flatnonzero((lens[1] != lens[0]) | (lens[2] != lens[0]) | (lens[3] != lens[0]))
+        m = int(uneven[0]) if len(uneven) else count  # receivers before the first of uneven lengths
+        try:
+            return _links_values_reason(msg.agents[:m], *(f[:m] for f in fields), lens[0][:m],
+                                        n_agents=n_agents) or ("links length" if m < count else None)
+        except OverflowError:  # an integer beyond int64: judged one receiver at a time
+            return _links_reason(msg.agents, *fields, n_agents=n_agents)
 
     return {
         # world/poses/<block>, block/<block>/state, block/<block>/cmd: the key names the block

@@ -12,7 +12,6 @@ from __future__ import annotations
 import colorsys
 import itertools
 import math
-from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -336,6 +335,7 @@ class LinkStates:
         self.link_k = np.array([e[1] for e in self.links], dtype=np.intp)
         self._keys = self.link_j * self.n + self.link_k  # sorted, as the links are
         self._masks: dict[bytes, np.ndarray] = {}
+        self._by_id: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id → (an edge array asked for, its mask)
         self.live = LinkFaults()
         self._queued: list[tuple[int, object]] = []  # (from tick, Fault) of live faults not applied yet
 
@@ -376,6 +376,11 @@ class LinkStates:
         return nominal, up, lossy, failed
 
     def _edge_mask(self, edges: np.ndarray) -> np.ndarray:
+        # a schedule gives the same array for every tick of one graph: found by identity first, without the copy
+        # and hash of its bytes (40,000 edges: 0.6 MB, twice a tick)
+        same = self._by_id.get(id(edges))
+        if same is not None and same[0] is edges:
+            return same[1]
         key = np.asarray(edges, dtype=np.intp).tobytes()
         m = self._masks.get(key)
         if m is None:
@@ -385,6 +390,9 @@ class LinkStates:
                 at = self.positions(e[:, 0], e[:, 1])
                 m[at[at >= 0]] = True
             self._masks[key] = m
+        if len(self._by_id) >= 16:  # arrays made per tick (a faulted schedule's) come and go
+            self._by_id.clear()
+        self._by_id[id(edges)] = (edges, m)  # holding `edges`: its id cannot be reused while kept
         return m
 
     def positions(self, j, k) -> np.ndarray:
@@ -496,20 +504,32 @@ class DeliveryRatio:
         E = len(self.links.links)
         if not E:
             return None
-        B, W = len(nominal), self.w
+        W = self.w
         cur = np.stack([nominal, up & nominal], axis=1)  # (B, 2, E)
         hist = np.concatenate([self._hist, cur], axis=0)
-        cs = np.concatenate([np.zeros((1, 2, E)), np.cumsum(hist, axis=0)], axis=0)
-        h0 = len(self._hist)
-        ends = np.arange(h0 + 1, h0 + B + 1)
-        starts = np.maximum(0, ends - W)
-        nom, got = cs[ends, 0] - cs[starts, 0], cs[ends, 1] - cs[starts, 1]
+        nom, got = _window_sums(hist, len(self._hist), W)
         ratios = hold_last(np.where(nom > 0, got / np.where(nom > 0, nom, 1.0), np.nan), self._last)
         self._last = ratios[-1]
         self._hist = hist[-(W - 1):] if W > 1 else hist[:0]
         if E > MAX_SERIES:
             ratios = np.stack([ratios.mean(axis=1), ratios.min(axis=1)], axis=1)
         return ratios
+
+
+def _window_sums(hist: np.ndarray, h0: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """(nominal, delivered) ticks (B, E) over the last W rows of `hist` (H, 2, E) bool up to each of its rows after
+    the first h0: a running sum, a row in and a row out per tick (a prefix sum over every row cost 25× more at
+    40,000 links)."""
+    B = len(hist) - h0
+    sums = np.empty((B, *hist.shape[1:]), dtype=np.int32)
+    acc = hist[max(0, h0 + 1 - W):h0].sum(axis=0, dtype=np.int32)
+    for b in range(B):
+        end = h0 + b + 1
+        acc += hist[end - 1]
+        sums[b] = acc
+        if end - W >= 0:
+            acc -= hist[end - W]
+    return sums[:, 0], sums[:, 1]
 
 
 class HeldLatency:
@@ -544,35 +564,48 @@ class LinkLatency:
 
 
 def link_latency(reports: list, links: LinkStates) -> LinkLatency:
-    """The `LinkStats` reports heard since the last batch."""
-    per_link: dict[int, list[tuple[int, float]]] = defaultdict(list)
-    by_tick: dict[int, list[tuple[int, float, float]]] = defaultdict(list)  # tick → (count, mean, max)
-    unknown = 0
-    for msg in reports:
-        for k, srcs, counts, means, peaks in zip(msg.agents, msg.sources, msg.delivered, msg.latency_ms,
-                                                 msg.latency_max_ms, strict=True):
-            for j, c, mean, peak in zip(srcs, counts, means, peaks, strict=True):
-                e = links.index(j, k)
-                if e is None:
-                    unknown += 1
-                    continue
-                per_link[e].append((msg.tick, mean))
-                by_tick[msg.tick].append((c, mean, peak))
+    """The `LinkStats` reports heard since the last batch: every entry of every report flattened into arrays, the
+    links found by one search (a report of a 2,500-agent block has 10,000 entries)."""
+    tick, k, j, c, mean, peak = _link_entries(reports)
+    e = links.positions(j, k)
+    on = e >= 0
+    unknown = int(len(e) - on.sum())
+    tick, e, c, mean, peak = tick[on], e[on], c[on], mean[on], peak[on]
     series: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     ticks, vals = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     if len(links.links) <= MAX_SERIES:
-        for e, rows in sorted(per_link.items()):
-            rows.sort()
-            series[links.links[e]] = (np.array([t for t, _ in rows], dtype=np.int64),
-                                      np.array([v for _, v in rows], dtype=float))
-    elif by_tick:
-        ticks = np.array(sorted(by_tick), dtype=np.int64)
+        order = np.lexsort((mean, tick, e))  # per link, by tick then value
+        e, tick, mean = e[order], tick[order], mean[order]
+        cuts = np.flatnonzero(np.diff(e)) + 1
+        for at, t_e, m_e in zip(np.split(e, cuts), np.split(tick, cuts), np.split(mean, cuts), strict=True):
+            if len(at):
+                series[links.links[int(at[0])]] = (t_e, m_e)
+    elif len(tick):
+        order = np.argsort(tick, kind="stable")  # per tick, the entries in the order they came
+        tick, c, mean, peak = tick[order], c[order], mean[order], peak[order]
+        ticks, starts = np.unique(tick, return_index=True)
         out = []
-        for t in ticks.tolist():
-            c, mean, peak = (np.asarray(x, dtype=float) for x in zip(*by_tick[t], strict=True))
-            out.append((float((c * mean).sum() / max(c.sum(), 1.0)), float(peak.max())))
-        vals = np.asarray(out, dtype=float).reshape(-1, 2)
+        for lo, hi in zip(starts.tolist(), [*starts[1:].tolist(), len(tick)], strict=True):
+            out.append((float((c[lo:hi] * mean[lo:hi]).sum() / max(c[lo:hi].sum(), 1.0)), float(peak[lo:hi].max())))
+        ticks, vals = ticks.astype(np.int64), np.asarray(out, dtype=float).reshape(-1, 2)
     return LinkLatency(series, ticks, vals, unknown)
+
+
+def _link_entries(reports: list) -> tuple[np.ndarray, ...]:
+    """(tick, k, j, delivered, mean ms, max ms) of every entry of `reports`, as flat arrays in report order."""
+    chain = itertools.chain.from_iterable
+    per_k = [np.fromiter(map(len, msg.sources), dtype=np.int64, count=len(msg.sources)) for msg in reports]
+    per_msg = [int(x.sum()) for x in per_k]
+    total = sum(per_msg)
+    tick = np.repeat(np.array([msg.tick for msg in reports], dtype=np.int64), per_msg)
+    k = np.repeat(np.fromiter(chain(msg.agents for msg in reports), dtype=np.int64),
+                  np.concatenate(per_k) if per_k else np.zeros(0, dtype=np.int64))
+
+    def flat(field: str, dtype) -> np.ndarray:
+        return np.fromiter(chain(chain(getattr(msg, field) for msg in reports)), dtype=dtype, count=total)
+
+    return (tick, k, flat("sources", np.int64), flat("delivered", np.float64), flat("latency_ms", np.float64),
+            flat("latency_max_ms", np.float64))
 
 
 # -- connectivity ------------------------------------------------------------------------------------------------
