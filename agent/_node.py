@@ -31,7 +31,7 @@ from swarm.bus import Bus
 from swarm.node import Node, Outbox, wall_ns
 from swarm.scenario import Scenario
 from swarm.text import agents_text
-from swarm.wire import CmdRows, StateRows, agent_token_ids, format_block, parse_block
+from swarm.wire import CmdRows, StateRows, agent_token_ids, format_block
 from topology import SensedEdges
 
 __all__ = ["AgentNode", "parse_ids", "run_agent"]
@@ -155,13 +155,10 @@ class AgentNode(Node):
         with self._cond:
             self._cond.notify_all()
 
-    def on_liveliness(self, key: str, alive: bool) -> None:
-        if key.startswith(self.keys.alive("block", "")):
-            block = parse_block(key.rsplit("/", 1)[-1])
-            if block is not None and block[1] < self.scenario.n_agents:
-                with self._cond:
-                    (self._blocks.add if alive else self._blocks.discard)(block)
-                    self._cond.notify_all()
+    def on_block(self, block: tuple[int, int], alive: bool) -> None:
+        with self._cond:
+            (self._blocks.add if alive else self._blocks.discard)(block)
+            self._cond.notify_all()
 
     def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
         # a scripted kill takes effect at its tick; the token's departure may overtake the last data

@@ -30,7 +30,7 @@ from swarm.node import Node
 from swarm.scenario import Scenario, initial_state
 from swarm.text import agents_text
 from swarm.ticks import steps_ceil
-from swarm.wire import PoseRows, SensedRows, TruthRows, format_block, parse_block
+from swarm.wire import PoseRows, SensedRows, TruthRows, format_block
 from topology import SensorModel, build_schedule, frame_offsets
 
 __all__ = ["WorldProcess", "run_world"]
@@ -127,12 +127,9 @@ class WorldProcess(Node):
         with self._cond:
             self._cond.notify_all()
 
-    def on_liveliness(self, key: str, alive: bool) -> None:
-        if key.startswith(self.keys.alive("block", "")):
-            block = parse_block(key.rsplit("/", 1)[-1])
-            if block is not None and block[1] < self.n:
-                with self._cond:
-                    (self._blocks.add if alive else self._blocks.discard)(block)
+    def on_block(self, block: tuple[int, int], alive: bool) -> None:
+        with self._cond:
+            (self._blocks.add if alive else self._blocks.discard)(block)
 
     def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
         # a scripted kill takes effect at its tick; the token's departure may race ahead of data

@@ -17,7 +17,7 @@ from swarm._liveness import AgentTokens
 from swarm._scenario import Scenario
 from swarm._text import alive_text
 from swarm._trajectory import unique_ints
-from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, run_secret
+from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, parse_block, run_secret
 
 __all__ = ["Node", "publish_control", "wall_ns"]
 
@@ -63,6 +63,7 @@ class Node:
         # waits on them
         self.agents_alive = AgentTokens(self.keys.alive("agent", ""), sc.n_agents)
         self._alive_cond = threading.Condition()
+        self._block_prefix = self.keys.alive("block", "")
         self._events = bus.publisher(self.keys.events, congestion="block")
         self._control_sub = bus.subscribe(self.keys.control("run"), self._on_control)
         self._watcher = bus.watch(self.keys.alive_all(), on_change=self._on_liveliness)
@@ -103,10 +104,18 @@ class Node:
             self.on_agents(*moved)
         with self._alive_cond:
             self._alive_cond.notify_all()
+        if key.startswith(self._block_prefix):
+            block = parse_block(key[len(self._block_prefix):])
+            if block is not None and block[1] < self.scenario.n_agents:
+                self.on_block(block, alive)
         self.on_liveliness(key, alive)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """Subclass hook; runs on the bus's callback thread."""
+
+    def on_block(self, block: tuple[int, int], alive: bool) -> None:
+        """Subclass hook: the `ready` token of agents block[0]..block[1] (`alive/block/LO-HI`, within the run's
+        agents) came or went. Runs on the bus's callback thread."""
 
     def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
         """Subclass hook: the agents whose tokens came (`joined`) and went (`left`) by one token change (sorted
