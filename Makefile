@@ -25,17 +25,26 @@ venv: $(STAMP)
 run: $(STAMP)
 	$(BIN)/swarm run $(SCENARIO)
 
+# Two pytest-xdist workers (one per core of the two-core CI machine), each taking the next test when it is free;
+# then the tests marked `realtime`, alone: they judge deliveries and deadlines against wall-clock time, which
+# another test sharing the cores would distort (docs/development.md#tests).
+JOBS ?= 2
+PARALLEL := -n $(JOBS) --dist worksteal
+
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PARALLEL) -m "not realtime"
+	$(BIN)/python -m pytest -q -m realtime
 
 # The two halves of `make test` (docs/development.md#tests): everything in one process, and the real processes
-# over real zenoh on loopback.
+# over real zenoh on loopback; each with its realtime tests alone at the end.
 test-unit: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not integration"
+	$(BIN)/python -m pytest -q $(PARALLEL) -m "not integration and not realtime"
+	$(BIN)/python -m pytest -q -m "realtime and not integration"
 
 test-integration: $(STAMP)
-	$(BIN)/python -m pytest -q -m integration
+	$(BIN)/python -m pytest -q $(PARALLEL) -m "integration and not realtime"
+	$(BIN)/python -m pytest -q -m "integration and realtime"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -24,6 +24,7 @@ SEED = 20261213
 DELAY_MS = 50.0
 
 
+@pytest.mark.realtime
 def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_path):
     # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)

@@ -48,6 +48,7 @@ def test_hosted_and_separate_agents_mix_in_one_run(tmp_path, free_endpoint, run_
     assert hosted == set(range(6))
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 def test_hosted_realtime_coordinates(tmp_path):
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=20.0, seed=SEED)

@@ -435,6 +435,7 @@ def test_garbage_and_forged_batches_on_hosted_keys_change_nothing_and_are_counte
     assert any("non-finite" in k for k in rejected["host/2-3"]), rejected["host/2-3"]
 
 
+@pytest.mark.realtime
 def test_realtime_agents_wait_for_and_use_their_neighbours_states_of_the_same_tick():
     """Realtime, each agent having sent its tick-t state waits (bounded: runtime.same_tick_wait_periods of the
     period) for every in-neighbour's tick-t state before it steps: counted per agent in summary.json. With the wait

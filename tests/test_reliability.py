@@ -145,6 +145,7 @@ def _lockstep_then_signal(sc, tmp_path, run_id: str, *, target, sig, extra=()):
     return summary, lines.text()
 
 
+@pytest.mark.realtime
 def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
     sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=10.0, seed=SEED)
     proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop")

@@ -54,6 +54,7 @@ REALTIME = [  # each coordinating within a few seconds of wall time; SO(3) does 
 ]
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 @pytest.mark.parametrize(("name", "overrides"), REALTIME, ids=[n for n, _ in REALTIME])
 def test_realtime_coordinates(name, overrides, tmp_path):
@@ -72,6 +73,7 @@ def test_realtime_coordinates(name, overrides, tmp_path):
     assert tr.adjacency.sum() > 0.9 * ref.adjacency.sum()
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)

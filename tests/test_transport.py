@@ -296,6 +296,7 @@ def test_router_with_two_clients(spawn: Any) -> None:
             assert child.wait() == 0, child.stderr()
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 def test_liveliness_delete_seen_quickly_after_sigkill(spawn: Any) -> None:
     ep = free_tcp_endpoint()
