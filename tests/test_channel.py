@@ -454,8 +454,10 @@ def test_delay_compensation_is_never_slower_at_a_short_and_a_long_delay(law):
     and kept it from coordinating at all at 600 ms. Theorem 1 leads no auxiliary (its TC is set by the q loop):
     the step is the uncompensated one to round-off. (L1) leads ξ^r along its consensus rate, and is faster at both
     (docs/math.md#delay-compensation)."""
-    for delay_ms in (250.0, 600.0):
-        t = _t_eps_compensated(law, delay_ms, 35.0)
+    # each run ≈ 1.2× the uncompensated time to coordinate (lic 6.8 s, 20.1 s; tc_general 6.5 s, 28.0 s)
+    runs = {"lic": ((250.0, 9.0), (600.0, 24.0)), "tc_general": ((250.0, 9.0), (600.0, 33.0))}[law]
+    for delay_ms, duration_s in runs:
+        t = _t_eps_compensated(law, delay_ms, duration_s)
         assert t[False] is not None and t[True] is not None, t
         assert t[True] <= t[False] + 1e-6, t
         if law == "lic":
@@ -467,11 +469,13 @@ def test_delay_compensation_is_faster_for_the_formation_and_a_consensus_law(name
     """The built-ins at 300 ms and 1 s on every link: compensated, no later than without at either, and at least
     5 % sooner at 300 ms. The formation leads its pull over the bounded horizon (along its common motion alone it
     was 19 % slower at 1 s); (L0) leads ξ along its consensus rate (docs/benchmarks.md#margins)."""
-    for delay_ms in (300.0, 1000.0):
+    # each run ≈ 1.2× the uncompensated time to coordinate (formation 10.3 s, 19.8 s; ric 10.8 s, 23.5 s)
+    durations_s = {"formation-so3-polygon-ring": (13.0, 24.0), "ric-se3-ring": (13.0, 28.0)}[name]
+    for delay_ms, duration_s in zip((300.0, 1000.0), durations_s, strict=True):
         t = {}
         for compensate in (False, True):
             sc = load_scenario(name)
-            sc = load_scenario(name, duration_s=30.0, record_every=10, channel=msgspec.structs.replace(
+            sc = load_scenario(name, duration_s=duration_s, record_every=10, channel=msgspec.structs.replace(
                 sc.channel, delay_ms=delay_ms, jitter_ms=0.0, delay_dist="constant", compensate_delay=compensate))
             t[compensate] = convergence_report(sc, run_reference(sc)).t_coordinated_s
         print(f"{name}, {delay_ms:g} ms: t_eps without / with compensation {t[False]} / {t[True]}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -51,7 +52,9 @@ def test_hosted_and_separate_agents_mix_in_one_run(tmp_path, free_endpoint, run_
 @pytest.mark.realtime
 @pytest.mark.integration
 def test_hosted_realtime_coordinates(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=20.0, seed=SEED)
+    # the reference is below eps = 1e-2 from 8.7 s: 1.5× that of wall time
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=13.0, seed=SEED)
+    sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
     proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--agents-per-process", "4", "--no-ghost")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tr, summary = R.load(out)

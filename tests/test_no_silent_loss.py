@@ -77,7 +77,7 @@ def test_a_recorder_that_breaks_mid_run_fails_the_run_at_its_end_and_keeps_the_t
 
 @pytest.mark.integration
 def test_no_record_is_the_explicit_way_to_run_without_a_recording(tmp_path):
-    proc, out = R.run(_small(), tmp_path, "--no-record")
+    proc, out = R.run(_small(), tmp_path, "--no-record", "--agents-per-process", "3")  # one host: fewer start-ups
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     assert not (out / "recording.rrd").exists()
     summary = json.loads((out / "summary.json").read_text())
@@ -162,7 +162,7 @@ def test_the_ghost_of_a_run_that_does_not_coordinate_is_recorded(tmp_path):
     """`swarm reference` exits 1 for a scenario that does not coordinate in its duration: its trajectory is the
     ghost all the same, and the recording is whole."""
     sc = R.scenario("se2-steering-switch", n_agents=3, duration_s=1.0, seed=SEED)
-    proc, out = R.run(sc, tmp_path)
+    proc, out = R.run(sc, tmp_path, "--agents-per-process", "3")  # one host: fewer start-ups
     assert proc.returncode == 1, proc.stdout + proc.stderr  # ran fine, did not coordinate in 1 s
     summary = json.loads((out / "summary.json").read_text())
     assert summary["recorder"]["ghost"] == "recorded" and summary["recorder"]["failure"] is None

@@ -48,9 +48,10 @@ def test_lockstep_equals_reference_through_a_router(tmp_path):
     assert summary["zenoh_topology"] == "router"
 
 
-REALTIME = [  # each coordinating within a few seconds of wall time; SO(3) does in test_hosted.py's realtime run
-    ("tc-biinvariant-se2-ring", {"duration_s": 14.0}),
-    ("tc-general-se3-ring", {"duration_s": 18.0}),
+REALTIME = [  # the reference is below eps = 1e-2 from 8.2 s (SE(2)) and 7.3 s (SE(3)): ≥ 1.5× that of wall time;
+    # SO(3) coordinates in realtime in test_hosted.py's realtime run
+    ("tc-biinvariant-se2-ring", {"duration_s": 12.5}),
+    ("tc-general-se3-ring", {"duration_s": 11.0}),
 ]
 
 
