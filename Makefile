@@ -25,11 +25,11 @@ venv: $(STAMP)
 run: $(STAMP)
 	$(BIN)/swarm run $(SCENARIO)
 
-# Two pytest-xdist workers (one per core of the two-core CI machine), each taking the next test when it is free;
-# then the tests marked `realtime`, alone: they judge deliveries and deadlines against wall-clock time, which
+# Two pytest-xdist workers (one per core of the two-core CI machine), each taking the next test when it is free
+# (the tests of one xdist_group, sharing a module-scoped run, on one worker); then the tests marked `realtime`, alone: they judge deliveries and deadlines against wall-clock time, which
 # another test sharing the cores would distort (docs/development.md#tests).
 JOBS ?= 2
-PARALLEL := -n $(JOBS) --dist worksteal
+PARALLEL := -n $(JOBS) --dist loadgroup
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -28,6 +28,8 @@ SEED = 3
 EPS_LOG10 = -3.0  # eps = 1e-3, the scenarios' default
 DELAY_MS = 100.0  # the faulted run's link 2 ⇝ 3: a constant channel-model delay
 print(f"recording tests: seed {SEED}")
+# the module-scoped runs (`faulted`, `partitioned`) are made once: all of this module's tests on one xdist worker
+pytestmark = pytest.mark.xdist_group("recording")
 
 
 def _sc(**kw):
