@@ -61,7 +61,8 @@ sys.exit(main(sys.argv[1:]))
 def test_a_recorder_that_breaks_mid_run_fails_the_run_at_its_end_and_keeps_the_trajectory(tmp_path):
     sc = R.scenario("lic-se2-ring", n_agents=3, duration_s=3.0, seed=SEED)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-c", _BREAK_MID_RUN, "run", str(R.write(sc, tmp_path)), "--out", str(out), "--no-ghost"]
+    cmd = [sys.executable, "-c", _BREAK_MID_RUN, "run", str(R.write(sc, tmp_path)), "--out", str(out), "--no-ghost",
+           "--agents-per-process", "3"]  # one host: fewer start-ups
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=R.env(tmp_path), cwd=R.ROOT)
     assert proc.returncode == 4, proc.stdout + proc.stderr
     # the writer's periodic flush, or (on a host so loaded that none came before the end) its last one

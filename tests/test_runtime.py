@@ -42,7 +42,8 @@ def test_lockstep_equals_reference_across_processes(tmp_path):
 @pytest.mark.integration
 def test_lockstep_equals_reference_through_a_router(tmp_path):
     sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router")
+    # two hosted blocks of three agents: states still cross processes through the router, with fewer start-ups
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router", "--agents-per-process", "3")
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     _, summary = assert_matches_reference(sc, out)
     assert summary["zenoh_topology"] == "router"

@@ -66,9 +66,10 @@ def test_two_runs_on_one_zenoh_network_do_not_cross(tmp_path):
     sc_a = R.scenario("se2-steering-switch", graph="switch", n_agents=4, duration_s=1.5, seed=SEED)
     sc_b = R.scenario("se2-steering-switch", graph="switch", n_agents=4, duration_s=1.5, seed=SEED + 1)
     endpoint = free_tcp_endpoint()
-    pa, out_a = S.spawn(sc_a, a_dir, "--run-id", "iso-a", "--listen", endpoint)
+    # two hosted blocks of two agents a run: states still cross processes, with half the start-ups
+    pa, out_a = S.spawn(sc_a, a_dir, "--run-id", "iso-a", "--listen", endpoint, "--agents-per-process", "2")
     la = S.Lines(pa)
-    pb, out_b = S.spawn(sc_b, b_dir, "--run-id", "iso-b", "--connect", endpoint)
+    pb, out_b = S.spawn(sc_b, b_dir, "--run-id", "iso-b", "--connect", endpoint, "--agents-per-process", "2")
     lb = S.Lines(pb)
     try:
         assert pa.wait(timeout=180) in (0, 1), la.text()

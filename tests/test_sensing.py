@@ -321,7 +321,7 @@ def test_the_recording_draws_what_each_agent_sensed_beside_what_it_heard(tmp_pat
     sensed its sender (the sensors recomputed from the recorded truth), beside the heard links of `/world/links`."""
     sc = _relative(R.scenario("se2-steering-switch", n_agents=5, duration_s=1.0, seed=SEED), range_m=4.0,
                    fov_rad=3.0)
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep")
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "3")  # hosts of 3 and 2 agents
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     tr, _ = R.load(out)
     sensor = SensorModel(sc, build_schedule(sc).union())
