@@ -56,7 +56,7 @@ def partitioned(tmp_path_factory):
     """Two disjoint cliques {0, 1} and {2, 3}: never coordinated, never uniformly connected."""
     tmp = tmp_path_factory.mktemp("partitioned")
     sc = _sc(graph=GraphSpec(kind="edges", edges=[(0, 1), (1, 0), (2, 3), (3, 2)]))
-    proc, out = R.run(sc, tmp)
+    proc, out = R.run(sc, tmp, "--agents-per-process", "2")  # a hosted block per clique: fewer start-ups
     assert proc.returncode == 1, proc.stdout + proc.stderr
     return sc, out, tmp
 
@@ -457,7 +457,8 @@ def test_a_run_killed_mid_way_leaves_a_readable_recording(tmp_path):
 
     sc = R.scenario("lic-se2-ring", n_agents=4, duration_s=30.0, seed=SEED)
     out = tmp_path / "run"
-    proc = subprocess.Popen(R.swarm_cmd("run", str(R.write(sc, tmp_path)), "--out", str(out), "--no-ghost"),
+    proc = subprocess.Popen(R.swarm_cmd("run", str(R.write(sc, tmp_path)), "--out", str(out), "--no-ghost",
+                                        "--agents-per-process", "4"),  # one host: the recorder is the claim
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=R.env(tmp_path), cwd=R.ROOT)
     rrd = out / "recording.rrd"
     deadline = time.monotonic() + 60
