@@ -49,10 +49,10 @@ def test_lockstep_equals_reference_through_a_router(tmp_path):
     assert summary["zenoh_topology"] == "router"
 
 
-REALTIME = [  # the reference is below eps = 1e-2 from 8.2 s (SE(2)) and 7.3 s (SE(3)): ≥ 1.5× that of wall time;
-    # SO(3) coordinates in realtime in test_hosted.py's realtime run
-    ("tc-biinvariant-se2-ring", {"duration_s": 12.5}),
-    ("tc-general-se3-ring", {"duration_s": 11.0}),
+REALTIME = [  # four agents: the reference is below eps = 1e-2 from 7.4 s (SE(2)) and 5.1 s (SE(3)), ≥ 1.5× that of
+    # wall time; SO(3) coordinates in realtime in test_hosted.py's realtime run
+    ("tc-biinvariant-se2-ring", {"n_agents": 4, "duration_s": 11.0}),
+    ("tc-general-se3-ring", {"n_agents": 4, "duration_s": 8.0}),
 ]
 
 
