@@ -42,18 +42,21 @@ def test_lockstep_equals_reference_across_processes(tmp_path):
 @pytest.mark.integration
 def test_lockstep_equals_reference_through_a_router(tmp_path):
     sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router")
+    # two hosted blocks of three agents: states still cross processes through the router, with fewer start-ups
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router", "--agents-per-process", "3")
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     _, summary = assert_matches_reference(sc, out)
     assert summary["zenoh_topology"] == "router"
 
 
-REALTIME = [  # each coordinating within a few seconds of wall time; SO(3) does in test_hosted.py's realtime run
-    ("tc-biinvariant-se2-ring", {"duration_s": 14.0}),
-    ("tc-general-se3-ring", {"duration_s": 18.0}),
+REALTIME = [  # four agents: the reference is below eps = 1e-2 from 7.4 s (SE(2)) and 5.1 s (SE(3)), ≥ 1.5× that of
+    # wall time; SO(3) coordinates in realtime in test_hosted.py's realtime run
+    ("tc-biinvariant-se2-ring", {"n_agents": 4, "duration_s": 11.0}),
+    ("tc-general-se3-ring", {"n_agents": 4, "duration_s": 8.0}),
 ]
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 @pytest.mark.parametrize(("name", "overrides"), REALTIME, ids=[n for n, _ in REALTIME])
 def test_realtime_coordinates(name, overrides, tmp_path):
@@ -72,6 +75,7 @@ def test_realtime_coordinates(name, overrides, tmp_path):
     assert tr.adjacency.sum() > 0.9 * ref.adjacency.sum()
 
 
+@pytest.mark.realtime
 @pytest.mark.integration
 def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
