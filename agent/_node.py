@@ -378,8 +378,11 @@ class AgentNode(Node):
             tick += 1
 
     def run_realtime(self) -> None:
+        # Paced by the world: a step starts when the world's pose of a tick is heard (the newest, if several came
+        # while the last step ran), so every tick's command has the world's whole period to reach it. A timer of
+        # the agent's own would sit at an arbitrary phase of the world's period and leave its command that much
+        # less time: late, the world applies the previous one (docs/reliability.md#clocks).
         period = self.scenario.dt_s
-        next_t = time.monotonic()
         last_tick = -1
         while not self.stopped.is_set():
             self._drain()
@@ -387,6 +390,7 @@ class AgentNode(Node):
                 if not self._poses:
                     self._cond.wait(timeout=period)
                     continue
+                heard_s = time.monotonic()
                 tick = max(self._poses)
                 agents, g, sensed = self._poses[tick]
                 self._poses.clear()
@@ -415,14 +419,9 @@ class AgentNode(Node):
                 return
             self._send_cmds(tick, agents, out)
             self._links.maybe_report(tick)
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self.stopped.wait(delay)
-            else:
+            if time.monotonic() > heard_s + period:  # the command went out after the world's next tick
                 self.counters["deadline misses"] += 1
                 self.ctrl.count(agents, "deadline misses")
-                next_t = time.monotonic()
 
     def _adopt(self) -> None:
         """Rejoin (a single agent, realtime): once a pose and, within 2·neighbour_timeout_s, an in-neighbour's state
