@@ -48,7 +48,7 @@ calls = [0]
 original = rec.RunLogger.log_batch
 def log_batch(self, b, **kw):
     calls[0] += 1
-    if calls[0] == 2:
+    if calls[0] == 1:  # the first batch of ticks: a short run may write all its ticks in one
         raise OSError(28, "No space left on device")
     return original(self, b, **kw)
 rec.RunLogger.log_batch = log_batch

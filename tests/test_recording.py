@@ -453,7 +453,7 @@ def test_a_truncated_recording_is_still_checked(faulted, tmp_path):
 
 @pytest.mark.integration
 def test_a_run_killed_mid_way_leaves_a_readable_recording(tmp_path):
-    from coordinator.recording import read_recording
+    from coordinator.recording import RecordingError, read_recording
 
     sc = R.scenario("lic-se2-ring", n_agents=4, duration_s=30.0, seed=SEED)
     out = tmp_path / "run"
@@ -462,8 +462,17 @@ def test_a_run_killed_mid_way_leaves_a_readable_recording(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=R.env(tmp_path), cwd=R.ROOT)
     rrd = out / "recording.rrd"
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (rrd.exists() and rrd.stat().st_size > 100_000):
-        time.sleep(0.1)
+
+    def has_ticks() -> bool:  # the scene's set-up alone can pass any size: wait for a tick to be in the file
+        if not (rrd.exists() and rrd.stat().st_size > 100_000):
+            return False
+        try:
+            return len(read_recording(rrd).traj.t) > 0
+        except RecordingError:
+            return False
+
+    while time.monotonic() < deadline and not has_ticks():
+        time.sleep(0.2)
     run_id = json.loads((out / "run.json").read_text())["run_id"]
     proc.send_signal(signal.SIGKILL)  # no stop(), no close(): the file ends wherever the writer was
     proc.wait()
