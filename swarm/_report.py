@@ -147,7 +147,7 @@ def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
     the samples its figures need only (E(0), E(end), the samples around each threshold): bounds decide the rest."""
     law = sc.build_law()
     eps = sc.convergence.eps
-    bounded = int(np.count_nonzero(traj.survivors())) > M.ALL_PAIRS_MAX_N
+    bounded = len(traj.survivors()) > M.ALL_PAIRS_MAX_N  # survivors() gives their indices
     with np.errstate(over="ignore", invalid="ignore"):
         series = _error_series(sc, traj, bounded=bounded)
     target = f"E_{law.target}"
