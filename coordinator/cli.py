@@ -336,7 +336,12 @@ def _cmd_fault(args: argparse.Namespace) -> int:
 def _cmd_router(args: argparse.Namespace) -> int:
     """A zenoh router for multi-host runs and compose: the rendezvous every client connects to."""
     import signal
-    import threading
+
+    # SIGTERM/SIGINT blocked before zenoh starts its threads (they inherit the mask) and taken by `sigwait`: a
+    # handler waiting on an Event would run only once the main thread woke, and the kernel may hand a
+    # process-wide signal to one of zenoh's threads instead, leaving the main thread asleep.
+    stop_signals = {signal.SIGTERM, signal.SIGINT}
+    signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals)
 
     from swarm.transport import ZenohOptions, open_session
 
@@ -347,13 +352,10 @@ def _cmd_router(args: argparse.Namespace) -> int:
         listen = [] if opts.config_file and _file_listens(opts.config_file) else ["tcp/0.0.0.0:7447"]
     opts = ZenohOptions(mode="router", connect=opts.connect, listen=listen,
                         multicast_scouting=opts.multicast_scouting, config_file=opts.config_file)
-    done = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: done.set())
     with open_session(opts):
         where = ", ".join(listen) if listen else f"the endpoints of {opts.config_file}"
         print(f"swarm router: listening on {where}", flush=True)
-        done.wait()
+        signal.sigwait(stop_signals)
     return 0
 
 

@@ -174,8 +174,10 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
                 if how == "put":
                     pubs[key].put(payload)  # lose none of them
                 else:
-                    for reply in s.get(key, payload=payload, timeout=10.0):
-                        replies[(reply.ok or reply.err).payload.to_bytes().decode().split(" (")[0]] += 1
+                    # a generous timeout: on a loaded 2-core host the coordinator's callbacks can trail by seconds
+                    got = [(r.ok or r.err).payload.to_bytes().decode().split(" (")[0]
+                           for r in s.get(key, payload=payload, timeout=60.0)]
+                    replies.update(got or ["no reply within 60 s"])
                 sent[key, how] += 1
             for p in pubs.values():
                 p.undeclare()
