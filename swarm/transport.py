@@ -381,7 +381,9 @@ class _ZenohQuery:
         self.payload = query.payload.to_bytes() if query.payload is not None else b""
 
     def reply(self, payload: bytes) -> None:
-        self._query.reply(self.key, payload)
+        # an acknowledgement is never dropped for a full TX queue: the CLI that asked would report a fault it
+        # requested as unanswered although the run applied it
+        self._query.reply(self.key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 class ZenohBus:

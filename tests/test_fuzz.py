@@ -5,6 +5,7 @@ coordinates."""
 from __future__ import annotations
 
 import subprocess
+import time
 from collections import Counter
 
 import msgspec
@@ -178,6 +179,8 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
                     got = [(r.ok or r.err).payload.to_bytes().decode().split(" (")[0]
                            for r in s.get(key, payload=payload, timeout=60.0)]
                     replies.update(got or ["no reply within 60 s"])
+                    if not got:
+                        print(f"no reply to query {i} at {time.monotonic():.3f}")
                 sent[key, how] += 1
             for p in pubs.values():
                 p.undeclare()
