@@ -31,7 +31,7 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
     # 3 ⇝ 2, away from the links judged below, is delayed by the channel model: its latency as agent 2 saw it
     sc = msgspec.structs.replace(sc, channel=ChannelSpec(links=[LinkOverrideSpec(edge=(3, 2), delay_ms=DELAY_MS,
                                                                                  delay_dist="constant")]))
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test")
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test", "--no-ghost")
     lines = S.Lines(proc)
     ticks = None
     try:

@@ -10,6 +10,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from swarm.scenario import GainsSpec
 from swarm.wire import CmdRows, Keys, PoseRows, StateRows, channels_for
 from tests import _runs as R
 from tests import _support as S
@@ -52,8 +53,8 @@ def test_hosted_and_separate_agents_mix_in_one_run(tmp_path, free_endpoint, run_
 @pytest.mark.realtime
 @pytest.mark.integration
 def test_hosted_realtime_coordinates(tmp_path):
-    # the reference is below eps = 1e-2 from 8.7 s: 1.5× that of wall time
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=13.0, seed=SEED)
+    # at k_c = k_p = 3 the reference is below eps = 1e-2 from 3.2 s: 1.5× that of wall time
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=5.0, seed=SEED, gains=GainsSpec(k_c=3.0, k_p=3.0))
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
     proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--agents-per-process", "4", "--no-ghost")
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from swarm.scenario import GainsSpec
 from tests import _runs as R
 from tests import _support as S
 
@@ -147,8 +148,10 @@ def _lockstep_then_signal(sc, tmp_path, run_id: str, *, target, sig, extra=()):
 
 @pytest.mark.realtime
 def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=10.0, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop")
+    # k_c = k_p = 3: the swarm coordinates again within the 3 s left after agent 1 resumes
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=7.0, seed=SEED,
+                    gains=GainsSpec(k_c=3.0, k_p=3.0))
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop", "--no-ghost")
     lines = S.Lines(proc)
     ticks = None
     try:

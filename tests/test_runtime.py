@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from sim_world import run_reference
+from swarm.scenario import GainsSpec
 from tests import _runs as R
 from tests import _support as S
 from tests._support import LAW_SCENARIOS, assert_matches_reference
@@ -49,10 +50,10 @@ def test_lockstep_equals_reference_through_a_router(tmp_path):
     assert summary["zenoh_topology"] == "router"
 
 
-REALTIME = [  # four agents: the reference is below eps = 1e-2 from 7.4 s (SE(2)) and 5.1 s (SE(3)), ≥ 1.5× that of
-    # wall time; SO(3) coordinates in realtime in test_hosted.py's realtime run
-    ("tc-biinvariant-se2-ring", {"n_agents": 4, "duration_s": 11.0}),
-    ("tc-general-se3-ring", {"n_agents": 4, "duration_s": 8.0}),
+REALTIME = [  # four agents at k_c = k_p = 3: the reference is below eps = 1e-2 from 3.3 s (SE(2)) and 2.2 s (SE(3)),
+    # ≥ 1.5× that of wall time; SO(3) coordinates in realtime in test_hosted.py's realtime run
+    ("tc-biinvariant-se2-ring", {"n_agents": 4, "duration_s": 5.0}),
+    ("tc-general-se3-ring", {"n_agents": 4, "duration_s": 3.5}),
 ]
 
 
@@ -62,9 +63,9 @@ REALTIME = [  # four agents: the reference is below eps = 1e-2 from 7.4 s (SE(2)
 def test_realtime_coordinates(name, overrides, tmp_path):
     import msgspec
 
-    sc = R.scenario(name, seed=SEED, **overrides)
+    sc = R.scenario(name, seed=SEED, gains=GainsSpec(k_c=3.0, k_p=3.0), **overrides)
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
-    proc, out = R.run(sc, tmp_path, "--clock", "realtime")
+    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--no-ghost")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tr, summary = R.load(out)
     assert summary["convergence"]["coordinated"]
@@ -78,8 +79,8 @@ def test_realtime_coordinates(name, overrides, tmp_path):
 @pytest.mark.realtime
 @pytest.mark.integration
 def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test")
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=4.0, seed=SEED)
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test", "--no-ghost")
     lines = S.Lines(proc)
     try:
         lines.wait_for("coordinator: start", timeout=60)
