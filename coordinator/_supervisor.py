@@ -3,7 +3,8 @@
 It starts the plan's children through a launcher (coordinator/_launch.py: processes, or threads on a memory bus),
 waits for every `ready` liveliness token, starts the run, watches it to its end (the status line; a realtime world
 that died is restarted from its checkpoint), and stops everything: the control `stop`, a grace period for each
-process's counters and exit, then terminate, then kill. Its waits are on one condition, woken by token changes,
+process's counters and exit, then terminate, then kill; a process whose counters did not come within their grace
+(stopped, hung) is terminated at once. Its waits are on one condition, woken by token changes,
 events, children's exits and an interrupt; the run loop itself refreshes the status line every 0.1 s.
 """
 
@@ -219,7 +220,7 @@ class Supervisor:
         expected = {"world"} | {f"agent/{k}" for k in range(self.plan.scenario.n_agents) if k not in col.lost}
         names = self.launcher.names()
         self._wait_for_counters(expected, names)
-        self.codes = self._stop_children(names)
+        self.codes = self._stop_children(names, silent=self._silent(names))
         self._events.undeclare()
         self._watcher.close()
         return self.codes
@@ -240,8 +241,23 @@ class Supervisor:
                     return
                 self._cond.wait(remaining)
 
-    def _stop_children(self, names: list[str]) -> dict[str, int]:
+    def _silent(self, names: list[str]) -> set[str]:
+        """The children still running whose counters did not come within the grace: stopped or hung (SIGSTOP, a
+        wedged interpreter), they are not waited for to exit by themselves."""
+        with self.collector.lock:
+            heard = set(self.collector.counters)
+        out = set()
+        for name in names:
+            child = self.plan.child(name)
+            sources = {"world"} if child.role == "world" else {f"agent/{k}" for k in child.ids}
+            if self.launcher.exit_code(name) is None and not sources <= heard:
+                out.add(name)
+        return out
+
+    def _stop_children(self, names: list[str], *, silent: set[str] = frozenset()) -> dict[str, int]:
         launcher = self.launcher
+        for name in silent:
+            launcher.terminate(name)
         deadline = time.monotonic() + _STOP_GRACE_S
         for name in names:
             launcher.wait(name, max(0.0, deadline - time.monotonic()))

@@ -22,8 +22,10 @@ SEED = 20261213
 
 
 def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=12.0, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-rejoin")
+    # k_c = k_p = 3: undisturbed, the reference is below ε within 1 s; the run leaves the rejoined agent ≥ 3 s
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=8.0, seed=SEED,
+                    gains=GainsSpec(k_c=3.0, k_p=3.0))
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-rejoin", "--no-ghost")
     lines = S.Lines(proc)
     ticks = rejoined = None
     try:
@@ -65,8 +67,9 @@ def _after_largest_gap(log: list) -> int:
 def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     from sim_world._dynamics import integrate
 
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=8.0, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-world")
+    # k_c = k_p = 3: the reference is below ε in 1.9 s; the run leaves the restarted world ≥ 2 s
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=5.5, seed=SEED, gains=GainsSpec(k_c=3.0, k_p=3.0))
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-world", "--no-ghost")
     lines = S.Lines(proc)
     ticks = None
     try:
