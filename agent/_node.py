@@ -161,10 +161,8 @@ class AgentNode(Node):
             self._cond.notify_all()
 
     def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
-        # a scripted kill takes effect at its tick; the token's departure may overtake the last data
-        scripted, mine = self.ctrl.schedule.scripted_kills(), self.ctrl.mine
-        came = [j for j in joined[~mine[joined]].tolist() if j not in scripted]
-        went = [j for j in left[~mine[left]].tolist() if j not in scripted]
+        mine = self.ctrl.mine  # the block's own agents leave by its controller, not by their tokens
+        came, went = self.ctrl.schedule.token_changes(joined[~mine[joined]], left[~mine[left]])
         if came or went:
             with self._cond:
                 self._dead.difference_update(came)

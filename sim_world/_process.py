@@ -132,10 +132,7 @@ class WorldProcess(Node):
             (self._blocks.add if alive else self._blocks.discard)(block)
 
     def on_agents(self, joined: np.ndarray, left: np.ndarray) -> None:
-        # a scripted kill takes effect at its tick; the token's departure may race ahead of data
-        scripted = self.schedule.scripted_kills()
-        came = [k for k in joined.tolist() if k not in scripted]
-        went = [k for k in left.tolist() if k not in scripted]
+        came, went = self.schedule.token_changes(joined, left)
         with self._cond:
             self._alive.update(came)
             self._joined.update(came)

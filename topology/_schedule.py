@@ -46,6 +46,14 @@ class Schedule:
         """Agents that some scripted `kill` removes: their end is known by tick, not by liveliness."""
         return set()
 
+    def token_changes(self, joined: np.ndarray, left: np.ndarray) -> tuple[list[int], list[int]]:
+        """An agent-token change (the agents that joined and left by it) less the agents a scripted kill removes:
+        their end takes effect at its tick, and their token's departure may overtake their last data. What the
+        world and the agents act on."""
+        scripted = self.scripted_kills()
+        return ([k for k in np.asarray(joined).tolist() if k not in scripted],
+                [k for k in np.asarray(left).tolist() if k not in scripted])
+
 
 @dataclass(frozen=True)
 class FixedSchedule(Schedule):
