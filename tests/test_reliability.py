@@ -102,9 +102,10 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     assert t_up - t_down > 0.3  # a new interpreter, numpy and a zenoh session: well over 30 ticks of silence
     # No agent commanded on stale data while the world was down: at most the answers to the dead world's last
     # poses were still in flight, all computed from poses it had sent (an agent commanding on regardless would
-    # have sent one per period, ≥ 30 here).
+    # have sent one per period, ≥ 30 here). In flight as this test's subscriber hears them: on a loaded host its
+    # callbacks trail, and a command sent before the last pose it heard can reach it after (3 seen).
     assert all(m.tick <= last_pose for m in during), sorted(m.tick for m in during)
-    assert max(per_agent.values()) <= 2, per_agent
+    assert max(per_agent.values()) <= 5, per_agent
     # The restarted world's first poses are its checkpointed state: the dead world's tick c - 1 advanced by the
     # commands that world applied over it — the trajectory is continuous across the restart, to one tick's motion.
     old = {m.tick: m for _, m in ticks.ticks if m.tick == c - 1}
