@@ -46,12 +46,14 @@ RUNS = 3
 TOLERANCE = 0.05  # within 5 % of the reference
 
 
-def _scenario(name: str, t_ref: float | None, *, wait_periods: float) -> Scenario:
-    sc = load_scenario(name)
-    if t_ref is not None:
-        sc = load_scenario(name, duration_s=float(min(sc.duration_s, math.ceil(1.25 * t_ref + 3.0))))
-    return msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime,
-                                                                       same_tick_wait_periods=wait_periods))
+def _scenario(shipped: Scenario, t_ref: float | None, *, wait_periods: float) -> Scenario:
+    """The shipped scenario, cut to 1.25 t_ref + 3 s of its duration where the reference coordinates, with the
+    same-tick wait set."""
+    runtime = msgspec.structs.replace(shipped.runtime, same_tick_wait_periods=wait_periods)
+    if t_ref is None:
+        return msgspec.structs.replace(shipped, runtime=runtime)
+    return load_scenario(shipped.name, runtime=runtime,
+                         duration_s=float(min(shipped.duration_s, math.ceil(1.25 * t_ref + 3.0))))
 
 
 def _first_below(sc: Scenario, traj_path: Path) -> float | None:
@@ -104,10 +106,11 @@ def run(quick: bool) -> list[dict]:
     t0 = time.perf_counter()
     try:
         for law, name in _laws(quick).items():
-            t_ref = convergence_report(load_scenario(name), run_reference(load_scenario(name))).t_coordinated_s
+            shipped = load_scenario(name)
+            t_ref = convergence_report(shipped, run_reference(shipped)).t_coordinated_s
             plan = [(0.5, i) for i in range(runs)] + ([] if quick else [(0.0, 0)])
             for wait, i in plan:
-                sc = _scenario(name, t_ref, wait_periods=wait)
+                sc = _scenario(shipped, t_ref, wait_periods=wait)
                 tag = f"rt-{law}-w{wait:g}-{i}"
                 row = _attempt(f"{law} wait {wait:g} run {i + 1}",
                                lambda a=(law, name, sc, t_ref, tmp, tag): _one(*a), failed)
