@@ -244,13 +244,15 @@ class Supervisor:
     def _silent(self, names: list[str]) -> set[str]:
         """The children still running whose counters did not come within the grace: stopped or hung (SIGSTOP, a
         wedged interpreter), they are not waited for to exit by themselves."""
-        with self.collector.lock:
-            heard = set(self.collector.counters)
+        col = self.collector
+        with col.lock:
+            heard = set(col.counters)
         out = set()
         for name in names:
             child = self.plan.child(name)
-            sources = {"world"} if child.role == "world" else {f"agent/{k}" for k in child.ids}
-            if self.launcher.exit_code(name) is None and not sources <= heard:
+            # what `stop` waited for from it: a lost agent's counters are not expected
+            sources = {"world"} if child.role == "world" else {f"agent/{k}" for k in child.ids if k not in col.lost}
+            if self.launcher.exit_code(name) is None and sources and not sources <= heard:
                 out.add(name)
         return out
 
