@@ -256,12 +256,14 @@ class BlockController:
         return ~np.isin(agents, list(self.gone))
 
     def count(self, agents, name: str, n: int = 1) -> None:
-        """Add `n` to counter `name` of each of `agents` (what the shell sees: deadline misses, …)."""
+        """Add `n` to counter `name` of each of `agents`, distinct ids of the block (a batch's, increasing): what the
+        shell sees, deadline misses, …"""
         rows = np.asarray(agents, dtype=np.intp).reshape(-1) - self.lo
         got = self._bulk.get(name)
         if got is None:
             got = self._bulk[name] = (np.zeros(len(self.ids), dtype=np.int64), np.zeros(len(self.ids), dtype=bool))
-        np.add.at(got[0], rows, n)
+        # distinct rows: a plain indexed add (np.add.at, for repeated rows, costs ~60 µs a call at any size)
+        got[0][rows] += n
         got[1][rows] = True
 
     def counters_of(self, k: int) -> dict[str, int]:
