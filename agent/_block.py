@@ -454,6 +454,7 @@ class BlockController:
         else:
             g_k = np.asarray(g_k, dtype=float)
         up = self._up(tick, agents)
+        age_s = None  # per edge, where the receiver compensates delay
         if self.perfect:
             if self._tick_j[agents[0]] != tick:  # the receivers' rows of the pose table are their poses now
                 raise ValueError(f"tick {tick}: the block's own states were not handed over (receive local=True)")
@@ -470,7 +471,8 @@ class BlockController:
             aux_j = np.take(self._aux_j, src, axis=0)
             self._count_used(usable)
         else:
-            src, dst, lam, aux_j, used_links = self._link_edges(tick, agents, g_k, up, now_ns, now_s, dead, sensed)
+            src, dst, lam, aux_j, used_links, age_s = self._link_edges(tick, agents, g_k, up, now_ns, now_s, dead,
+                                                                       sensed)
             used = np.stack([src, dst], axis=1) if len(src) else np.zeros((0, 2), dtype=np.intp)
             self._used[used_links] += 1
         whole = len(agents) == len(self.ids)  # agents are increasing ids of the block: then all of them
@@ -478,7 +480,7 @@ class BlockController:
             local = usable.local
         else:
             local = dst - self.lo if whole else np.searchsorted(agents, dst)
-        nb = Neighbourhood(len(agents), local, lam, aux_j)
+        nb = Neighbourhood(len(agents), local, lam, aux_j, age_s=age_s)
         aux = self.aux[self._rows] if whole else self.aux[agents]  # a view: the law does not write into it
         dt_s = self.scenario.dt_s * min(max(span_ticks, 1), self.max_span)
         # an overflow is found and said below, by agent and variable, instead of numpy's warning
@@ -655,11 +657,11 @@ class BlockController:
         d = self.group.matrix_dim
         if not got:
             return (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, d, d)),
-                    np.zeros((0, self.law.aux_dim)), np.zeros(0, np.intp))
+                    np.zeros((0, self.law.aux_dim)), np.zeros(0, np.intp), None)
         src = np.array([x[0] for x in got], dtype=np.intp)
         dst = np.array([x[1] for x in got], dtype=np.intp)
         aux_j = np.array([x[3][1] for x in got], dtype=float).reshape(len(got), -1)
-        seen = None
+        seen, age_s = None, None
         if self.relative:
             seen, lam_seen = self._sensed_lam(sensed, src, dst)
             lam = np.tile(np.eye(d), (len(got), 1, 1))
@@ -676,6 +678,8 @@ class BlockController:
             lam, aux_j, near = neighbour_states(self.law, g_k, np.searchsorted(agents, dst), g_j, aux_j, xi_j,
                                                 age_ticks=age, dt_s=sc.dt_s, compensate_delay=compensate,
                                                 radius_m=self._radius, before=prev)
+            if compensate:  # the law may weigh a delayed message by its age (`Neighbourhood.age_s`)
+                age_s = age * sc.dt_s
         keep = np.ones(len(got), dtype=bool) if near is None else near
         if seen is not None:
             keep = keep & seen
@@ -687,7 +691,7 @@ class BlockController:
             elif lockstep:
                 counts["used"] += 1
         links = np.searchsorted(self._link_keys, dst * self.n + src)
-        return src[keep], dst[keep], lam[keep], aux_j[keep], links[keep]
+        return src[keep], dst[keep], lam[keep], aux_j[keep], links[keep], (None if age_s is None else age_s[keep])
 
     def _release(self, now_ns: int, now_s: float) -> None:
         """Realtime, per-link path: messages whose emulated delay has passed become their link's latest state;

@@ -133,7 +133,8 @@ class Neighbourhood:
 
     `dst[e]` indexes the receiving agent among the N being computed; `lam[e]` = λ_jk = g_k⁻¹ g_j;
     `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (None: 1 for every edge, each a delivered
-    message).
+    message). `age_s[e]`: how old the message was when used, given where the receiver compensates delay (None: it
+    does not, and the law reads every message as if fresh; docs/math.md#delay-compensation).
     """
 
     n_agents: int
@@ -141,6 +142,7 @@ class Neighbourhood:
     lam: np.ndarray
     aux: np.ndarray
     weight: np.ndarray | None = None
+    age_s: np.ndarray | None = field(default=None, kw_only=True)
     # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
     _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
     # segment_sum's flattened index per number of components: a law sums over the same edges more than once.
@@ -350,6 +352,16 @@ class Law:
             h = np.where(r * a >= self.aux_lead_from, h, 0.0)
         return h
 
+    def delay_weight(self, nb: Neighbourhood, *, gain: float, reach: float) -> np.ndarray | None:
+        """Per edge of `nb`, how much a delayed message counts in a sum of gain `gain`: min(1, reach/(r a)) with
+        r = gain·d_k (d_k the messages agent k heard that tick) and a the message's age, so that r a stays at most
+        `reach` (docs/math.md#delay-compensation). None where the receiver does not compensate delay (no ages)."""
+        if nb.age_s is None:
+            return None
+        ra = gain * np.maximum(nb.own(nb.degree()), 1.0) * np.asarray(nb.age_s, dtype=float)
+        damped = ra > reach
+        return np.where(damped, reach / np.where(damped, ra, 1.0), 1.0)
+
     def correction_gain(self) -> float | None:
         """The gain of the consensus that the part of ξ_j beyond `prediction_velocity` carries (Theorem 1's q_j, a
         formation's pull), whose bounded lead `lead_horizon(gain=…)` the prediction adds; None: no such part."""
@@ -454,6 +466,10 @@ class LICConsensus(RICConsensus):
 class TCGeneral(Law):
     """Theorem 1: (4:control_form), (v_kfortotal), (4A:consensus) on any Lie group."""
     aux_lead_from = None  # its TC is set by the q loop on the raw η_j, which the lead slows at long delays
+    # with delay compensation, a delayed edge's weight keeps gain·d·age at most these in the q loop and in the η
+    # consensus: beyond, the delayed loops' alternating modes near the imaginary axis (docs/math.md#delay-compensation)
+    q_reach: ClassVar[float] = 1.2
+    consensus_reach: ClassVar[float] = 1.6
 
     name = "tc_general"
     equations = "(4:control_form), (v_kfortotal), (4A:consensus)"
@@ -472,12 +488,17 @@ class TCGeneral(Law):
         return tuple(f"eta{i}" for i in range(self.group.dim))
 
     def control(self, aux, nb):
-        s = nb.sum(nb.own(aux) - nb.aux)  # Σ_j a_kj (η_k − η_j), raw left-invariant η_j as the paper has it
+        diff = nb.own(aux) - nb.aux  # η_k − η_j, raw left-invariant η_j as the paper has it
+        w = self.delay_weight(nb, gain=self.gains.k_p, reach=self.q_reach)
+        s = nb.sum(diff if w is None else diff * w[:, None])  # Σ_j a_kj (η_k − η_j)
         q = -self.gains.k_p * self.group.coad(aux, s)
         return aux + q
 
     def consensus(self, aux, nb):
-        return self._cons_algebra(aux, nb)
+        w = self.delay_weight(nb, gain=self.gains.k_c, reach=self.consensus_reach)
+        if w is None:
+            return self._cons_algebra(aux, nb)
+        return nb.sum((self.group.Ad_apply(nb.lam, nb.aux) - nb.own(aux)) * w[:, None])
 
     def transport(self, aux, h):
         return self._transport_algebra(aux, h)
