@@ -466,10 +466,10 @@ class LICConsensus(RICConsensus):
 class TCGeneral(Law):
     """Theorem 1: (4:control_form), (v_kfortotal), (4A:consensus) on any Lie group."""
     aux_lead_from = None  # its TC is set by the q loop on the raw η_j, which the lead slows at long delays
-    # with delay compensation, a delayed edge's weight keeps gain·d·age at most these in the q loop and in the η
-    # consensus: beyond, the delayed loops' alternating modes near the imaginary axis (docs/math.md#delay-compensation)
-    q_reach: ClassVar[float] = 1.2
-    consensus_reach: ClassVar[float] = 1.6
+    # with delay compensation a delayed edge is weighed down so that gain·d·age stays at most this in the q loop
+    # (k_p) and in the η consensus (k_c): beyond it the slowest modes of the delayed loops are the alternating ones,
+    # close to the imaginary axis, and a smaller gain makes them faster (docs/math.md#delay-compensation)
+    delay_reach: ClassVar[float] = 1.2
 
     name = "tc_general"
     equations = "(4:control_form), (v_kfortotal), (4A:consensus)"
@@ -489,13 +489,13 @@ class TCGeneral(Law):
 
     def control(self, aux, nb):
         diff = nb.own(aux) - nb.aux  # η_k − η_j, raw left-invariant η_j as the paper has it
-        w = self.delay_weight(nb, gain=self.gains.k_p, reach=self.q_reach)
+        w = self.delay_weight(nb, gain=self.gains.k_p, reach=self.delay_reach)
         s = nb.sum(diff if w is None else diff * w[:, None])  # Σ_j a_kj (η_k − η_j)
         q = -self.gains.k_p * self.group.coad(aux, s)
         return aux + q
 
     def consensus(self, aux, nb):
-        w = self.delay_weight(nb, gain=self.gains.k_c, reach=self.consensus_reach)
+        w = self.delay_weight(nb, gain=self.gains.k_c, reach=self.delay_reach)
         if w is None:
             return self._cons_algebra(aux, nb)
         return nb.sum((self.group.Ad_apply(nb.lam, nb.aux) - nb.own(aux)) * w[:, None])
