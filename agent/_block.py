@@ -454,7 +454,7 @@ class BlockController:
         else:
             g_k = np.asarray(g_k, dtype=float)
         up = self._up(tick, agents)
-        age_s = None  # per edge, where the receiver compensates delay
+        ages = None  # per edge (age (s), span (ticks)), where the receiver compensates delay
         if self.perfect:
             if self._tick_j[agents[0]] != tick:  # the receivers' rows of the pose table are their poses now
                 raise ValueError(f"tick {tick}: the block's own states were not handed over (receive local=True)")
@@ -471,8 +471,8 @@ class BlockController:
             aux_j = np.take(self._aux_j, src, axis=0)
             self._count_used(usable)
         else:
-            src, dst, lam, aux_j, used_links, age_s = self._link_edges(tick, agents, g_k, up, now_ns, now_s, dead,
-                                                                       sensed)
+            src, dst, lam, aux_j, used_links, ages = self._link_edges(tick, agents, g_k, up, now_ns, now_s, dead,
+                                                                      sensed)
             used = np.stack([src, dst], axis=1) if len(src) else np.zeros((0, 2), dtype=np.intp)
             self._used[used_links] += 1
         whole = len(agents) == len(self.ids)  # agents are increasing ids of the block: then all of them
@@ -480,7 +480,8 @@ class BlockController:
             local = usable.local
         else:
             local = dst - self.lo if whole else np.searchsorted(agents, dst)
-        nb = Neighbourhood(len(agents), local, lam, aux_j, age_s=age_s)
+        nb = Neighbourhood(len(agents), local, lam, aux_j) if ages is None else \
+            Neighbourhood(len(agents), local, lam, aux_j, age_s=ages[0], span=ages[1])
         aux = self.aux[self._rows] if whole else self.aux[agents]  # a view: the law does not write into it
         dt_s = self.scenario.dt_s * min(max(span_ticks, 1), self.max_span)
         # an overflow is found and said below, by agent and variable, instead of numpy's warning
@@ -661,7 +662,7 @@ class BlockController:
         src = np.array([x[0] for x in got], dtype=np.intp)
         dst = np.array([x[1] for x in got], dtype=np.intp)
         aux_j = np.array([x[3][1] for x in got], dtype=float).reshape(len(got), -1)
-        seen, age_s = None, None
+        seen, age_s, span = None, None, None
         if self.relative:
             seen, lam_seen = self._sensed_lam(sensed, src, dst)
             lam = np.tile(np.eye(d), (len(got), 1, 1))
@@ -679,7 +680,7 @@ class BlockController:
                                                 age_ticks=age, dt_s=sc.dt_s, compensate_delay=compensate,
                                                 radius_m=self._radius, before=prev)
             if compensate:  # the law may weigh a delayed message by its age (`Neighbourhood.age_s`)
-                age_s = age * sc.dt_s
+                age_s, span = age * sc.dt_s, np.maximum(prev[2], 1)
         keep = np.ones(len(got), dtype=bool) if near is None else near
         if seen is not None:
             keep = keep & seen
@@ -691,7 +692,8 @@ class BlockController:
             elif lockstep:
                 counts["used"] += 1
         links = np.searchsorted(self._link_keys, dst * self.n + src)
-        return src[keep], dst[keep], lam[keep], aux_j[keep], links[keep], (None if age_s is None else age_s[keep])
+        ages = None if age_s is None else (age_s[keep], span[keep])
+        return src[keep], dst[keep], lam[keep], aux_j[keep], links[keep], ages
 
     def _release(self, now_ns: int, now_s: float) -> None:
         """Realtime, per-link path: messages whose emulated delay has passed become their link's latest state;

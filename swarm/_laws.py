@@ -133,8 +133,9 @@ class Neighbourhood:
 
     `dst[e]` indexes the receiving agent among the N being computed; `lam[e]` = λ_jk = g_k⁻¹ g_j;
     `aux[e]` is j's auxiliary state as j sent it; `weight[e]` = a_kj (None: 1 for every edge, each a delivered
-    message). `age_s[e]`: how old the message was when used, given where the receiver compensates delay (None: it
-    does not, and the law reads every message as if fresh; docs/math.md#delay-compensation).
+    message). Where the receiver compensates delay: `age_s[e]`, how old the message was when used, and `span[e]`,
+    the ticks between its stamp and that of the message its link passed before (1 for a link's first); None: the law
+    reads every message as if fresh (docs/math.md#delay-compensation).
     """
 
     n_agents: int
@@ -143,6 +144,7 @@ class Neighbourhood:
     aux: np.ndarray
     weight: np.ndarray | None = None
     age_s: np.ndarray | None = field(default=None, kw_only=True)
+    span: np.ndarray | None = field(default=None, kw_only=True)
     # All weights 1 (every delivered message): `sum` then skips a multiply per edge that cannot change a bit.
     _unit_weight: bool = field(default=True, init=False, repr=False, compare=False)
     # segment_sum's flattened index per number of components: a law sums over the same edges more than once.
@@ -353,12 +355,14 @@ class Law:
         return h
 
     def delay_weight(self, nb: Neighbourhood, *, gain: float, reach: float) -> np.ndarray | None:
-        """Per edge of `nb`, how much a delayed message counts in a sum of gain `gain`: min(1, reach/(r a)) with
-        r = gain·d_k (d_k the messages agent k heard that tick) and a the message's age, so that r a stays at most
-        `reach` (docs/math.md#delay-compensation). None where the receiver does not compensate delay (no ages)."""
+        """Per edge of `nb`, how much a delayed message counts in a sum of gain `gain`: min(1, reach/(r a)) with a
+        the message's age and r = gain·d_k/span the rate at which its link drives k's loop (d_k the messages agent k
+        heard that tick, each standing for the `span` ticks since its link's previous one), so that r a stays at
+        most `reach` (docs/math.md#delay-compensation). None where the receiver does not compensate delay."""
         if nb.age_s is None:
             return None
-        ra = gain * np.maximum(nb.own(nb.degree()), 1.0) * np.asarray(nb.age_s, dtype=float)
+        span = 1.0 if nb.span is None else np.asarray(nb.span, dtype=float)
+        ra = gain * np.maximum(nb.own(nb.degree()), 1.0) * np.asarray(nb.age_s, dtype=float) / span
         damped = ra > reach
         return np.where(damped, reach / np.where(damped, ra, 1.0), 1.0)
 
