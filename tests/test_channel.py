@@ -450,9 +450,10 @@ def _t_eps_compensated(law: str, delay_ms: float, duration_s: float) -> dict[boo
 @pytest.mark.parametrize("law", ["lic", "tc_general"])
 def test_delay_compensation_is_never_slower_at_a_short_and_a_long_delay(law):
     """SE(2) ring of 6, k_c = k_p = 2, constant delay on every link: with compensation the law coordinates no later
-    than without, at 250 ms and at 600 ms. Predicting the pose alone (aux as sent) made Theorem 1 slower at 250 ms
-    and kept it from coordinating at all at 600 ms. Theorem 1 leads no auxiliary (its TC is set by the q loop):
-    the step is the uncompensated one to round-off. (L1) leads ξ^r along its consensus rate, and is faster at both
+    than without at 250 ms, and at least 5 % sooner at 600 ms. Predicting the pose alone (aux as sent) made Theorem 1
+    slower at 250 ms and kept it from coordinating at all at 600 ms. Theorem 1 leads no auxiliary (its TC is set by
+    the q loop); it weighs a delayed edge down where k·d·age exceeds 1.2 (at 600 ms, 2.4; at 250 ms, 1: the step is
+    the uncompensated one to round-off). (L1) leads ξ^r along its consensus rate, and is faster at both
     (docs/math.md#delay-compensation)."""
     # each run ≈ 1.2× the uncompensated time to coordinate (lic 6.8 s, 20.1 s; tc_general 6.5 s, 28.0 s)
     runs = {"lic": ((250.0, 9.0), (600.0, 24.0)), "tc_general": ((250.0, 9.0), (600.0, 33.0))}[law]
@@ -460,8 +461,35 @@ def test_delay_compensation_is_never_slower_at_a_short_and_a_long_delay(law):
         t = _t_eps_compensated(law, delay_ms, duration_s)
         assert t[False] is not None and t[True] is not None, t
         assert t[True] <= t[False] + 1e-6, t
-        if law == "lic":
+        if law == "lic" or delay_ms == 600.0:
             assert t[True] <= 0.95 * t[False], t
+
+
+def test_theorem_1_weighs_a_delayed_edge_by_its_age_only_where_the_receiver_compensates():
+    """`Law.delay_weight`: min(1, reach/(r a)) with r = gain·d_k/span, so r·a stays at most the reach; 1 (to the
+    bit) where r·a is within it; None without ages, where the law reads messages as if fresh. Theorem 1's step is
+    then the uncompensated one wherever every weight is 1."""
+    from swarm.laws import Gains, Neighbourhood, get_law
+    from swarm.lie import SE2
+
+    law = get_law("tc_general")(SE2, gains=Gains(k_c=1.0, k_p=2.0))
+    rng = np.random.default_rng(7)
+    dst = np.array([0, 0, 1])  # agent 0 hears two messages, agent 1 one
+    lam, aux_j = SE2.exp(0.3 * rng.standard_normal((3, 3))), rng.standard_normal((3, 3))
+    aux = rng.standard_normal((2, 3))
+    fresh = Neighbourhood(2, dst, lam, aux_j)
+    assert law.delay_weight(fresh, gain=2.0, reach=1.2) is None
+    ages, span = np.array([0.2, 1.0, 1.0]), np.array([1, 1, 4])
+    nb = Neighbourhood(2, dst, lam, aux_j, age_s=ages, span=span)
+    w = law.delay_weight(nb, gain=2.0, reach=1.2)
+    r = 2.0 * np.array([2, 2, 1]) / span  # gain · d_k / span
+    np.testing.assert_allclose(w, np.minimum(1.0, 1.2 / (r * ages)))
+    assert w[0] == 1.0 and w[1] == pytest.approx(0.3) and w[2] == 1.0
+    short = Neighbourhood(2, dst, lam, aux_j, age_s=np.full(3, 0.1), span=np.ones(3, dtype=np.int64))
+    for a, b in zip(law.step(aux, short, dt_s=0.01), law.step(aux, fresh, dt_s=0.01), strict=True):
+        np.testing.assert_array_equal(a, b)
+    weighed = law.step(aux, nb, dt_s=0.01)
+    assert not np.allclose(weighed[0], law.step(aux, fresh, dt_s=0.01)[0])
 
 
 @pytest.mark.parametrize("name", ["formation-so3-polygon-ring", "ric-se3-ring"])

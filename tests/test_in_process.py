@@ -467,3 +467,15 @@ def test_in_process_lockstep_equals_reference_with_delay_compensation(name):
     tr, _ = equals_reference(sc, S.run_memory(sc))
     first = math.ceil(0.15 / sc.dt_s - 1e-9)
     assert tr.adjacency[:first].sum() == 0 and tr.adjacency[first:].any(), f"the first states arrive at tick {first}"
+
+
+@pytest.mark.parametrize("channel", [{"delay_ms": 1000.0, "delay_dist": "constant"},
+                                     {"delay_ms": 1500.0, "jitter_ms": 300.0, "delay_dist": "uniform"}])
+def test_in_process_lockstep_equals_reference_with_theorem_1_delay_weights(channel):
+    """Theorem 1 compensated at delays where k·d·age exceeds its reach, so that each delayed edge is weighed by its
+    age and its link's span (`Law.delay_weight`; with jitter the spans vary): the agents weigh exactly as the
+    reference does."""
+    sc = R.scenario("tc-general-se2-ring", duration_s=3.0, seed=SEED)
+    sc = with_raw(sc, {"channel": channel | {"compensate_delay": True}})
+    tr, _ = equals_reference(sc, S.run_memory(sc))
+    assert tr.adjacency.any()
