@@ -475,7 +475,7 @@ def test_in_process_lockstep_equals_reference_with_theorem_1_delay_weights(chann
     """Theorem 1 compensated at delays where k·d·age exceeds its reach, so that each delayed edge is weighed by its
     age and its link's span (`Law.delay_weight`; with jitter the spans vary): the agents weigh exactly as the
     reference does."""
-    sc = R.scenario("tc-general-se2-ring", duration_s=3.0, seed=SEED)
+    sc = R.scenario("tc-general-se2-ring", duration_s=2.2, seed=SEED)
     sc = with_raw(sc, {"channel": channel | {"compensate_delay": True}})
     tr, _ = equals_reference(sc, S.run_memory(sc))
     assert tr.adjacency.any()

@@ -225,13 +225,14 @@ def test_sigterm_or_ctrl_c_stops_everything_cleanly(how, tmp_path):
     sc = R.scenario("se2-steering-switch", n_agents=4, duration_s=30.0, seed=SEED)
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, length_scale_m=2.0))
     endpoint, out = free_tcp_endpoint(), tmp_path / "run"
+    run_id = f"term-test-{how}"  # the two cases may run at once on two workers: each counts its own processes
     tty = _Tty(R.swarm_cmd("run", str(R.write(sc, tmp_path)), "--out", str(out), "--clock", "realtime",
-                           "--run-id", "term-test", "--listen", endpoint, "--no-ghost"),
+                           "--run-id", run_id, "--listen", endpoint, "--no-ghost"),
                env=R.env(tmp_path), cwd=R.ROOT)
     proc = tty.proc
     try:
         started = tty.wait_for("coordinator: start", timeout=60).end()
-        children = [pid for pid in R.processes_of("term-test") if pid != proc.pid]
+        children = [pid for pid in R.processes_of(run_id) if pid != proc.pid]
         assert len(children) == 5  # the world and four agents
         key = _send_outside_c(endpoint, out, sc, agent=1, times=20)
         tty.wait_for(r"t=\s*[1-9]\d*\.\d\ds  agents 4/4 ", timeout=30, after=started)  # a second or more in
@@ -246,7 +247,7 @@ def test_sigterm_or_ctrl_c_stops_everything_cleanly(how, tmp_path):
     tr, summary = R.load(out)
     assert summary["failure"] == "interrupted"
     assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
-    assert R.processes_of("term-test") == []
+    assert R.processes_of(run_id) == []
     # the terminal's status line: redrawn in place, progress only forward, the whole swarm alive
     frames = list(STATUS.finditer(tty.raw, started))
     print(f"{len(frames)} status frames, the last: {frames[-1][0]!r}")
