@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 __all__ = ["Decision", "LinkModel", "LinkParams", "uniform"]
 
@@ -25,11 +26,16 @@ def _splitmix64(x: int) -> int:
     return x ^ (x >> 31)
 
 
+@lru_cache(maxsize=65536)
+def _link_prefix(seed: int, src: int, dst: int) -> int:
+    """The hash after (seed, src, dst): the same for every draw on a link, so taken once per link."""
+    h = _splitmix64(seed & _MASK)
+    return _splitmix64(_splitmix64(h ^ (src & _MASK)) ^ (dst & _MASK))
+
+
 def uniform(seed: int, src: int, dst: int, index: int, stream: int) -> float:
     """A uniform in [0, 1) determined by its arguments alone."""
-    h = _splitmix64(seed & _MASK)
-    for part in (src, dst, index, stream):
-        h = _splitmix64(h ^ (part & _MASK))
+    h = _splitmix64(_splitmix64(_link_prefix(seed, src, dst) ^ (index & _MASK)) ^ (stream & _MASK))
     return (h >> 11) / float(1 << 53)
 
 
