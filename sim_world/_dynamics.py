@@ -14,8 +14,13 @@ __all__ = ["apply_increment", "integrate", "orthonormalise", "world_step"]
 _MATMUL_BELOW = 256
 
 
+_THREE_HALVES_I = {k: 1.5 * np.eye(k) for k in (2, 3)}  # the polar step's 3I/2, per rotation block size
+
+
 def _polar_step(R: np.ndarray) -> np.ndarray:
-    return R @ (1.5 * np.eye(R.shape[-1]) - 0.5 * (np.swapaxes(R, -1, -2) @ R))
+    k = R.shape[-1]
+    three_halves = _THREE_HALVES_I[k] if k in _THREE_HALVES_I else 1.5 * np.eye(k)
+    return R @ (three_halves - 0.5 * (np.swapaxes(R, -1, -2) @ R))
 
 
 def _newton_polar_into(buf: np.ndarray, d: int, R: list[list[np.ndarray]]) -> None:

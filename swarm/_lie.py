@@ -308,6 +308,18 @@ def _so3_log(Q: np.ndarray) -> np.ndarray:
     return w
 
 
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(d: int) -> np.ndarray:
+    """np.eye(d), made once per size and read-only: callers copy or broadcast it."""
+    eye = _EYES.get(d)
+    if eye is None:
+        eye = _EYES[d] = np.eye(d)
+        eye.flags.writeable = False
+    return eye
+
+
 def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     d = R.shape[-1] + 1
     out = np.zeros((*R.shape[:-2], d, d))
@@ -329,7 +341,7 @@ class LieGroup:
     # ---- generic ---------------------------------------------------------------------------------
     @classmethod
     def identity(cls, shape: tuple[int, ...] = ()) -> np.ndarray:
-        return np.broadcast_to(np.eye(cls.matrix_dim), (*shape, cls.matrix_dim, cls.matrix_dim)).copy()
+        return np.broadcast_to(_eye(cls.matrix_dim), (*shape, cls.matrix_dim, cls.matrix_dim)).copy()
 
     @staticmethod
     def compose(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
@@ -807,7 +819,7 @@ class SE3(LieGroup):
             (1.0 - t * np.sin(t) / (4.0 * np.sin(0.5 * t) ** 2)) / (t * t),
         )
         k = _skew(w)
-        Vinv = np.eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
+        Vinv = _eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
         v = np.einsum("...ij,...j->...i", Vinv, g[..., :3, 3])
         return np.concatenate([v, w], axis=-1)
 
@@ -900,7 +912,7 @@ class Rn(LieGroup):
     @classmethod
     def exp(cls, x):
         x = np.asarray(x, dtype=float)
-        return _as_homogeneous(np.broadcast_to(np.eye(cls.dim), (*x.shape[:-1], cls.dim, cls.dim)), x)
+        return _as_homogeneous(np.broadcast_to(_eye(cls.dim), (*x.shape[:-1], cls.dim, cls.dim)), x)
 
     @classmethod
     def log(cls, g):
@@ -913,7 +925,7 @@ class Rn(LieGroup):
     @classmethod
     def Ad(cls, g):
         g = np.asarray(g, dtype=float)
-        return np.broadcast_to(np.eye(cls.dim), (*g.shape[:-2], cls.dim, cls.dim)).copy()
+        return np.broadcast_to(_eye(cls.dim), (*g.shape[:-2], cls.dim, cls.dim)).copy()
 
     @classmethod
     def ad(cls, x):
