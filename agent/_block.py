@@ -137,6 +137,7 @@ class BlockController:
         into = into[np.lexsort((into[:, 0], into[:, 1]))]  # by receiver, then sender
         self.link_edges = into
         self._link_keys = into[:, 1] * n + into[:, 0]  # increasing: a link's position is its key's rank
+        self._link_pos = {(j, k): e for e, (j, k) in enumerate(into.tolist())}  # the rank, without a searchsorted
         self.in_neighbours = {int(k): [] for k in self.ids}
         for j, k in into.tolist():
             self.in_neighbours[k].append(j)
@@ -711,7 +712,8 @@ class BlockController:
                 self._latest_link[(j, k)] = (payload, tick, seq, now_ns)
 
     def _link_at(self, j: int, k: int) -> int:
-        return int(np.searchsorted(self._link_keys, k * self.n + j))
+        e = self._link_pos.get((j, k))
+        return int(np.searchsorted(self._link_keys, k * self.n + j)) if e is None else e
 
     def _link_of(self, j: int, k: int) -> InLink | None:
         """k's receiving end of j ⇝ k, for a live `swarm link`: the perfect path leaves for the per-link one."""
