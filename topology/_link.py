@@ -82,6 +82,8 @@ class InLink:
 
     def take(self, tick: int) -> tuple[int, Any] | None:
         """(sent tick, payload) of the newest message arrived by `tick` and not yet superseded, or None."""
+        if not self._in_flight:  # a lost message's tick, or every message taken
+            return None
         ready = [m for m in self._in_flight if m[0] <= tick]
         if not ready:
             return None
