@@ -195,10 +195,16 @@ def segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
     return _segment_sum(values, _flat_index(np.asarray(index, dtype=np.intp), math.prod(values.shape[1:])), n)
 
 
+# Up to this many edges _flat_index broadcasts (~6 µs at a dozen edges, against ~17 µs column by column).
+_BROADCAST_MAX_EDGES = 512
+
+
 def _flat_index(index: np.ndarray, n_comp: int) -> np.ndarray:
     """Bin of (edge e, component c) in the flattened (n, n_comp) output: index[e]·n_comp + c, e-major."""
     if n_comp == 1:
         return index
+    if len(index) <= _BROADCAST_MAX_EDGES:  # a tick's few dozen edges: one broadcast beats a call per component
+        return (index[:, None] * n_comp + np.arange(n_comp, dtype=np.intp)).reshape(-1)
     # Column by column: broadcasting over a 6-long inner axis is 3× slower at 20,000 edges.
     out = np.empty((len(index), n_comp), dtype=np.intp)
     base = index * n_comp
