@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from functools import partial
+from itertools import chain
 from typing import ClassVar
 
 import numpy as np
@@ -149,20 +150,22 @@ def _apply(formula, out_shape: tuple[int, ...], x: np.ndarray, x_axes: int, y: n
             x = np.broadcast_to(x, (*lead, *x.shape[len(x_lead):]))
         # a (K, n) operand's tolist is already one component list per element
         xs = (x if x.ndim == 2 and x_axes == 1 else x.reshape(size, -1)).tolist()
+        if y is None:
+            rows = map(per_element, xs)
+        else:
+            if y_lead != lead:
+                y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
+            # both operands have `size` rows: map's zip cannot drop one
+            rows = map(per_element, xs, (y if y.ndim == 2 and y_axes == 1 else y.reshape(size, -1)).tolist())
         try:
-            if y is None:
-                out = np.array([per_element(r) for r in xs])
-            else:
-                if y_lead != lead:
-                    y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
-                ys = (y if y.ndim == 2 and y_axes == 1 else y.reshape(size, -1)).tolist()
-                out = np.array([per_element(r, q) for r, q in zip(xs, ys, strict=True)])
+            # one pass straight into the buffer: np.array of the row tuples first infers their shape
+            out = np.fromiter(chain.from_iterable(rows), float, count=size * math.prod(out_shape))
         except (ValueError, OverflowError):
             # `math` raises on ±inf and overflow where numpy gives IEEE results (inf, NaN): a non-finite input
             # takes the batch path below, so both paths agree and the caller's finiteness check names it.
             out = None
         if out is not None:
-            return out if len(out_shape) == 1 and len(lead) == 1 else out.reshape(*lead, *out_shape)
+            return out.reshape(*lead, *out_shape)
     comps = whole(entries(x, x_axes)) if y is None else whole(entries(x, x_axes), entries(y, y_axes))
     if pose:
         buf, out = pose_buffer(lead, out_shape[-1])
