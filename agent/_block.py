@@ -630,11 +630,15 @@ class BlockController:
         got: list[tuple[int, int, int, tuple]] = []  # (j, k, sent tick, payload)
         before: list[tuple | None] = []  # per entry of got: (sent tick, payload) of the link's state before it
         if self.clock == "lockstep":
+            have = (self._tick_j == tick).tolist()
+            payloads: dict[int, tuple] = {}  # j's state of the tick, copied once for all its links (read only)
             for k in agents.tolist():
                 for j in self.in_neighbours[k]:
-                    if self._tick_j[j] == tick:
+                    if have[j]:
                         link = self.in_links[(j, k)]
-                        payload = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
+                        payload = payloads.get(j)
+                        if payload is None:
+                            payload = payloads[j] = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
                         delay_s = link.offer(tick, payload, up=(j, k) in up_set)
                         if delay_s is not None:
                             self.latency.add(self._link_at(j, k), self._transit_ms[j] + 1e3 * delay_s)
