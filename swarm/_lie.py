@@ -227,6 +227,42 @@ def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
     return out
 
 
+def _relative2(k, j) -> tuple:
+    """Components of λ = g_k⁻¹ g_j (row-major) from those of two SE(2) poses: the small-batch form of
+    _relative_entries, each sum R_kᵀ x taken in increasing index as it takes it."""
+    c0, c1 = _rot2_mtv(k, (j[0], j[3]), 3), _rot2_mtv(k, (j[1], j[4]), 3)
+    t = _rot2_mtv(k, (j[2] - k[2], j[5] - k[5]), 3)
+    return (c0[0], c1[0], t[0], c0[1], c1[1], t[1], 0.0, 0.0, 1.0)
+
+
+def _relative3(k, j) -> tuple:
+    """_relative2 for SE(3) poses."""
+    c0, c1, c2 = _rot_mtv(k, (j[0], j[4], j[8]), 4), _rot_mtv(k, (j[1], j[5], j[9]), 4), \
+        _rot_mtv(k, (j[2], j[6], j[10]), 4)
+    t = _rot_mtv(k, (j[3] - k[3], j[7] - k[7], j[11] - k[11]), 4)
+    return (c0[0], c1[0], c2[0], t[0], c0[1], c1[1], c2[1], t[1], c0[2], c1[2], c2[2], t[2], 0.0, 0.0, 0.0, 1.0)
+
+
+_RELATIVE = {2: _relative2, 3: _relative3}
+
+
+def _relative(s: int, g_k: np.ndarray, g_j: np.ndarray) -> np.ndarray:
+    """relative() of the homogeneous groups: element by element for a small batch, entry by entry otherwise."""
+    g_k, g_j = np.asarray(g_k, dtype=float), np.asarray(g_j, dtype=float)
+    if 0 < math.prod(batch_shape(g_k.shape[:-2], g_j.shape[:-2])) <= _PER_ELEMENT_MAX:
+        return _apply(_RELATIVE[s], (s + 1, s + 1), g_k, 2, g_j, 2)
+    return _relative_entries(entries(g_k, 2), entries(g_j, 2), s)
+
+
+def _relative_at(s: int, g_world: np.ndarray, k, j) -> np.ndarray:
+    """relative_at() of the homogeneous groups: a small batch gathers whole poses, a large one their entries."""
+    if 0 < np.size(k) <= _PER_ELEMENT_MAX:
+        g_world = np.asarray(g_world, dtype=float)
+        return _apply(_RELATIVE[s], (s + 1, s + 1), g_world[k], 2, g_world[j], 2)
+    e = entries(g_world, 2)[: s * (s + 1)]  # rotation and translation rows; the last row is constant
+    return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), s)
+
+
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
     small = theta < _SMALL
@@ -679,12 +715,11 @@ class SE2(LieGroup):
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
-        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 2)
+        return _relative(2, g_world_k, g_world_j)
 
     @classmethod
     def relative_at(cls, g_world, k, j):
-        e = entries(g_world, 2)[:6]  # rotation and translation rows; the last row is constant
-        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 2)
+        return _relative_at(2, g_world, k, j)
 
     @classmethod
     def Ad_apply(cls, g, x):
@@ -832,12 +867,11 @@ class SE3(LieGroup):
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
-        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 3)
+        return _relative(3, g_world_k, g_world_j)
 
     @classmethod
     def relative_at(cls, g_world, k, j):
-        e = entries(g_world, 2)[:12]  # rotation and translation rows; the last row is constant
-        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 3)
+        return _relative_at(3, g_world, k, j)
 
     @classmethod
     def Ad(cls, g):

@@ -35,6 +35,22 @@ def _both_paths(monkeypatch, fn):
     return small, large
 
 
+@pytest.mark.parametrize("G", [SE2, SE3], ids=lambda G: G.name)
+@pytest.mark.parametrize("n_pairs", [1, 3, lie._PER_ELEMENT_MAX], ids=str)
+def test_per_element_relative_poses_are_the_batch_path_bit_for_bit(G, n_pairs, monkeypatch):
+    """λ = g_k⁻¹ g_j element by element rounds as the entry-by-entry path: the reference and an agent agree."""
+    rng = np.random.default_rng(SEED)
+    print(f"seed {SEED}")
+    g = G.exp(3.0 * rng.standard_normal((8, G.dim)))
+    k, j = rng.integers(0, 8, n_pairs), rng.integers(0, 8, n_pairs)
+    for name, op in {"relative_at": lambda: G.relative_at(g, k, j), "relative": lambda: G.relative(g[k], g[j]),
+                     "relative, one k": lambda: G.relative(g[k[0]], g[j])}.items():
+        small, large = _both_paths(monkeypatch, op)
+        assert small.shape == large.shape == (n_pairs, G.matrix_dim, G.matrix_dim), name
+        np.testing.assert_array_equal(small, large, err_msg=name)
+    np.testing.assert_allclose(G.relative(g[k], g[j]), np.linalg.inv(g[k]) @ g[j], atol=1e-12)
+
+
 @pytest.mark.parametrize("G", GROUPS, ids=lambda G: G.name)
 @pytest.mark.parametrize("lead", SIZES, ids=str)
 def test_per_element_ops_equal_the_batch_path(G, lead, monkeypatch):
