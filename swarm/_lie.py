@@ -380,7 +380,9 @@ class LieGroup:
     # ---- generic ---------------------------------------------------------------------------------
     @classmethod
     def identity(cls, shape: tuple[int, ...] = ()) -> np.ndarray:
-        return np.broadcast_to(_eye(cls.matrix_dim), (*shape, cls.matrix_dim, cls.matrix_dim)).copy()
+        out = np.empty((*shape, cls.matrix_dim, cls.matrix_dim))
+        out[...] = _eye(cls.matrix_dim)  # broadcast by the assignment: np.broadcast_to costs ~10 µs of Python
+        return out
 
     @staticmethod
     def compose(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
@@ -962,7 +964,9 @@ class Rn(LieGroup):
     @classmethod
     def Ad(cls, g):
         g = np.asarray(g, dtype=float)
-        return np.broadcast_to(_eye(cls.dim), (*g.shape[:-2], cls.dim, cls.dim)).copy()
+        out = np.empty((*g.shape[:-2], cls.dim, cls.dim))
+        out[...] = _eye(cls.dim)
+        return out
 
     @classmethod
     def ad(cls, x):
