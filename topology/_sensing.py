@@ -37,18 +37,33 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 def uniform_draws(seed: int, src, dst, index, stream) -> np.ndarray:
     """topology._channel.uniform over arrays (broadcast): a uniform in [0, 1) per element, a function of its
     arguments alone, bit for bit the scalar's."""
+    return _stream_draws(_hash_prefix(seed, src, dst, index), stream)
+
+
+def _mix(h: np.ndarray, part) -> np.ndarray:
+    p = np.asarray(part, dtype=np.int64).astype(np.uint64)  # two's complement, as the scalar's `& mask`
+    return _splitmix64(h ^ p)
+
+
+def _hash_prefix(seed: int, src, dst, index) -> np.ndarray:
+    """The hash after (seed, src, dst, index): what the streams of one draw share."""
     h = _splitmix64(np.asarray(seed & 0xFFFFFFFFFFFFFFFF, dtype=np.uint64))
-    for part in (src, dst, index, stream):
-        p = np.asarray(part, dtype=np.int64).astype(np.uint64)  # two's complement, as the scalar's `& mask`
-        h = _splitmix64(h ^ p)
-    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+    for part in (src, dst, index):
+        h = _mix(h, part)
+    return h
+
+
+def _stream_draws(prefix: np.ndarray, stream) -> np.ndarray:
+    return (_mix(prefix, stream) >> np.uint64(11)).astype(np.float64) / float(1 << 53)
 
 
 def normal_draws(seed: int, src, dst, index, component) -> np.ndarray:
-    """Standard normals, one per element (broadcast), by Box–Muller from two of the hash's streams per component."""
+    """Standard normals, one per element (broadcast), by Box–Muller from two of the hash's streams per component
+    (their common prefix hashed once)."""
     base = _STREAM_NOISE + 2 * np.asarray(component, dtype=np.int64)
-    u1 = uniform_draws(seed, src, dst, index, base)
-    u2 = uniform_draws(seed, src, dst, index, base + 1)
+    prefix = _hash_prefix(seed, src, dst, index)
+    u1 = _stream_draws(prefix, base)
+    u2 = _stream_draws(prefix, base + 1)
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
 
 
