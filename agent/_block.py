@@ -137,6 +137,7 @@ class BlockController:
         into = into[np.lexsort((into[:, 0], into[:, 1]))]  # by receiver, then sender
         self.link_edges = into
         self._link_keys = into[:, 1] * n + into[:, 0]  # increasing: a link's position is its key's rank
+        self._link_pos = {(j, k): e for e, (j, k) in enumerate(into.tolist())}  # the rank, without a searchsorted
         self.in_neighbours = {int(k): [] for k in self.ids}
         for j, k in into.tolist():
             self.in_neighbours[k].append(j)
@@ -629,11 +630,15 @@ class BlockController:
         got: list[tuple[int, int, int, tuple]] = []  # (j, k, sent tick, payload)
         before: list[tuple | None] = []  # per entry of got: (sent tick, payload) of the link's state before it
         if self.clock == "lockstep":
+            have = (self._tick_j == tick).tolist()
+            payloads: dict[int, tuple] = {}  # j's state of the tick, copied once for all its links (read only)
             for k in agents.tolist():
                 for j in self.in_neighbours[k]:
-                    if self._tick_j[j] == tick:
+                    if have[j]:
                         link = self.in_links[(j, k)]
-                        payload = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
+                        payload = payloads.get(j)
+                        if payload is None:
+                            payload = payloads[j] = (self._g[j].copy(), self._aux_j[j].copy(), self._xi_j[j].copy())
                         delay_s = link.offer(tick, payload, up=(j, k) in up_set)
                         if delay_s is not None:
                             self.latency.add(self._link_at(j, k), self._transit_ms[j] + 1e3 * delay_s)
@@ -711,7 +716,8 @@ class BlockController:
                 self._latest_link[(j, k)] = (payload, tick, seq, now_ns)
 
     def _link_at(self, j: int, k: int) -> int:
-        return int(np.searchsorted(self._link_keys, k * self.n + j))
+        e = self._link_pos.get((j, k))
+        return int(np.searchsorted(self._link_keys, k * self.n + j)) if e is None else e
 
     def _link_of(self, j: int, k: int) -> InLink | None:
         """k's receiving end of j ⇝ k, for a live `swarm link`: the perfect path leaves for the per-link one."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from functools import partial
+from itertools import chain
 from typing import ClassVar
 
 import numpy as np
@@ -149,20 +150,22 @@ def _apply(formula, out_shape: tuple[int, ...], x: np.ndarray, x_axes: int, y: n
             x = np.broadcast_to(x, (*lead, *x.shape[len(x_lead):]))
         # a (K, n) operand's tolist is already one component list per element
         xs = (x if x.ndim == 2 and x_axes == 1 else x.reshape(size, -1)).tolist()
+        if y is None:
+            rows = map(per_element, xs)
+        else:
+            if y_lead != lead:
+                y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
+            # both operands have `size` rows: map's zip cannot drop one
+            rows = map(per_element, xs, (y if y.ndim == 2 and y_axes == 1 else y.reshape(size, -1)).tolist())
         try:
-            if y is None:
-                out = np.array([per_element(r) for r in xs])
-            else:
-                if y_lead != lead:
-                    y = np.broadcast_to(y, (*lead, *y.shape[len(y_lead):]))
-                ys = (y if y.ndim == 2 and y_axes == 1 else y.reshape(size, -1)).tolist()
-                out = np.array([per_element(r, q) for r, q in zip(xs, ys, strict=True)])
+            # one pass straight into the buffer: np.array of the row tuples first infers their shape
+            out = np.fromiter(chain.from_iterable(rows), float, count=size * math.prod(out_shape))
         except (ValueError, OverflowError):
             # `math` raises on ±inf and overflow where numpy gives IEEE results (inf, NaN): a non-finite input
             # takes the batch path below, so both paths agree and the caller's finiteness check names it.
             out = None
         if out is not None:
-            return out if len(out_shape) == 1 and len(lead) == 1 else out.reshape(*lead, *out_shape)
+            return out.reshape(*lead, *out_shape)
     comps = whole(entries(x, x_axes)) if y is None else whole(entries(x, x_axes), entries(y, y_axes))
     if pose:
         buf, out = pose_buffer(lead, out_shape[-1])
@@ -222,6 +225,42 @@ def _relative_entries(k: np.ndarray, j: np.ndarray, s: int) -> np.ndarray:
     buf[s * d : s * d + s] = 0.0
     buf[d * d - 1] = 1.0
     return out
+
+
+def _relative2(k, j) -> tuple:
+    """Components of λ = g_k⁻¹ g_j (row-major) from those of two SE(2) poses: the small-batch form of
+    _relative_entries, each sum R_kᵀ x taken in increasing index as it takes it."""
+    c0, c1 = _rot2_mtv(k, (j[0], j[3]), 3), _rot2_mtv(k, (j[1], j[4]), 3)
+    t = _rot2_mtv(k, (j[2] - k[2], j[5] - k[5]), 3)
+    return (c0[0], c1[0], t[0], c0[1], c1[1], t[1], 0.0, 0.0, 1.0)
+
+
+def _relative3(k, j) -> tuple:
+    """_relative2 for SE(3) poses."""
+    c0, c1, c2 = _rot_mtv(k, (j[0], j[4], j[8]), 4), _rot_mtv(k, (j[1], j[5], j[9]), 4), \
+        _rot_mtv(k, (j[2], j[6], j[10]), 4)
+    t = _rot_mtv(k, (j[3] - k[3], j[7] - k[7], j[11] - k[11]), 4)
+    return (c0[0], c1[0], c2[0], t[0], c0[1], c1[1], c2[1], t[1], c0[2], c1[2], c2[2], t[2], 0.0, 0.0, 0.0, 1.0)
+
+
+_RELATIVE = {2: _relative2, 3: _relative3}
+
+
+def _relative(s: int, g_k: np.ndarray, g_j: np.ndarray) -> np.ndarray:
+    """relative() of the homogeneous groups: element by element for a small batch, entry by entry otherwise."""
+    g_k, g_j = np.asarray(g_k, dtype=float), np.asarray(g_j, dtype=float)
+    if 0 < math.prod(batch_shape(g_k.shape[:-2], g_j.shape[:-2])) <= _PER_ELEMENT_MAX:
+        return _apply(_RELATIVE[s], (s + 1, s + 1), g_k, 2, g_j, 2)
+    return _relative_entries(entries(g_k, 2), entries(g_j, 2), s)
+
+
+def _relative_at(s: int, g_world: np.ndarray, k, j) -> np.ndarray:
+    """relative_at() of the homogeneous groups: a small batch gathers whole poses, a large one their entries."""
+    if 0 < np.size(k) <= _PER_ELEMENT_MAX:
+        g_world = np.asarray(g_world, dtype=float)
+        return _apply(_RELATIVE[s], (s + 1, s + 1), g_world[k], 2, g_world[j], 2)
+    e = entries(g_world, 2)[: s * (s + 1)]  # rotation and translation rows; the last row is constant
+    return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), s)
 
 
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -308,6 +347,18 @@ def _so3_log(Q: np.ndarray) -> np.ndarray:
     return w
 
 
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(d: int) -> np.ndarray:
+    """np.eye(d), made once per size and read-only: callers copy or broadcast it."""
+    eye = _EYES.get(d)
+    if eye is None:
+        eye = _EYES[d] = np.eye(d)
+        eye.flags.writeable = False
+    return eye
+
+
 def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     d = R.shape[-1] + 1
     out = np.zeros((*R.shape[:-2], d, d))
@@ -329,7 +380,9 @@ class LieGroup:
     # ---- generic ---------------------------------------------------------------------------------
     @classmethod
     def identity(cls, shape: tuple[int, ...] = ()) -> np.ndarray:
-        return np.broadcast_to(np.eye(cls.matrix_dim), (*shape, cls.matrix_dim, cls.matrix_dim)).copy()
+        out = np.empty((*shape, cls.matrix_dim, cls.matrix_dim))
+        out[...] = _eye(cls.matrix_dim)  # broadcast by the assignment: np.broadcast_to costs ~10 µs of Python
+        return out
 
     @staticmethod
     def compose(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
@@ -664,12 +717,11 @@ class SE2(LieGroup):
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
-        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 2)
+        return _relative(2, g_world_k, g_world_j)
 
     @classmethod
     def relative_at(cls, g_world, k, j):
-        e = entries(g_world, 2)[:6]  # rotation and translation rows; the last row is constant
-        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 2)
+        return _relative_at(2, g_world, k, j)
 
     @classmethod
     def Ad_apply(cls, g, x):
@@ -807,7 +859,7 @@ class SE3(LieGroup):
             (1.0 - t * np.sin(t) / (4.0 * np.sin(0.5 * t) ** 2)) / (t * t),
         )
         k = _skew(w)
-        Vinv = np.eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
+        Vinv = _eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
         v = np.einsum("...ij,...j->...i", Vinv, g[..., :3, 3])
         return np.concatenate([v, w], axis=-1)
 
@@ -817,12 +869,11 @@ class SE3(LieGroup):
 
     @classmethod
     def relative(cls, g_world_k, g_world_j):
-        return _relative_entries(entries(g_world_k, 2), entries(g_world_j, 2), 3)
+        return _relative(3, g_world_k, g_world_j)
 
     @classmethod
     def relative_at(cls, g_world, k, j):
-        e = entries(g_world, 2)[:12]  # rotation and translation rows; the last row is constant
-        return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), 3)
+        return _relative_at(3, g_world, k, j)
 
     @classmethod
     def Ad(cls, g):
@@ -900,7 +951,7 @@ class Rn(LieGroup):
     @classmethod
     def exp(cls, x):
         x = np.asarray(x, dtype=float)
-        return _as_homogeneous(np.broadcast_to(np.eye(cls.dim), (*x.shape[:-1], cls.dim, cls.dim)), x)
+        return _as_homogeneous(np.broadcast_to(_eye(cls.dim), (*x.shape[:-1], cls.dim, cls.dim)), x)
 
     @classmethod
     def log(cls, g):
@@ -913,7 +964,9 @@ class Rn(LieGroup):
     @classmethod
     def Ad(cls, g):
         g = np.asarray(g, dtype=float)
-        return np.broadcast_to(np.eye(cls.dim), (*g.shape[:-2], cls.dim, cls.dim)).copy()
+        out = np.empty((*g.shape[:-2], cls.dim, cls.dim))
+        out[...] = _eye(cls.dim)
+        return out
 
     @classmethod
     def ad(cls, x):
