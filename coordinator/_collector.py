@@ -114,6 +114,7 @@ class Collector:
         self.done = threading.Event()
         self.failed = threading.Event()
         self.world_lost = threading.Event()
+        self.world_alive = False  # the world's token as this stream last heard it (PUT then DELETE, in order)
         self.failure = ""
         self.lost: set[int] = set()
         self.ever_lost: set[int] = set()  # agents whose token went mid-run (see failed_children)
@@ -246,7 +247,10 @@ class Collector:
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         keys = self.node.keys
-        if key == keys.alive("world") and not alive and not self.node.stopped.is_set():
+        if key != keys.alive("world"):
+            return
+        self.world_alive = alive
+        if not alive and not self.node.stopped.is_set():
             self.record("world", "lost", "liveliness token gone")
             self.world_lost.set()
 

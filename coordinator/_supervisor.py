@@ -33,6 +33,7 @@ _COUNTERS_GRACE_S = 5.0  # for every process's counters after the stop
 _EXITED_GRACE_S = 0.5  # once every child has exited: what they sent last may still be on its way
 _STOP_GRACE_S = 10.0  # for each child to exit by itself after the stop
 _TERM_GRACE_S = 3.0  # after SIGTERM, before SIGKILL
+_OLD_TOKEN_GRACE_S = 2.0  # for a dead world's token to go before its successor starts (the DELETE takes ms)
 # Between the last `ready` token and the start, over zenoh: the last process to declare ready is often still taking
 # in the links gossip dials to it (their declarations, on a loaded host for a few hundred ms); started at once, it
 # heard the start and its first poses late and lost its first realtime ticks (tests/test_faults.py, the fail/heal
@@ -197,6 +198,10 @@ class Supervisor:
         if world_code is None:
             launcher.kill("world")
             launcher.wait("world", None)
+        if col.world_alive:
+            # its exit came first and its token's DELETE is still on the way: heard after the restart, it would
+            # read as the restarted world lost (and restart it again)
+            col.world_lost.wait(_OLD_TOKEN_GRACE_S)
         self.restarts += 1
         col.world_lost.clear()
         launcher.start(plan.child("world"), resume=True)
