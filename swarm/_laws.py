@@ -404,9 +404,10 @@ class Law:
         h = self.group.exp(dt_s * xi)
         return xi, self.transport(nxt, h), h
 
-    def _cons_algebra(self, aux, nb):
-        G = self.group
-        return nb.sum(G.Ad_apply(nb.lam, nb.aux) - nb.own(aux))
+    def _cons_algebra(self, aux, nb, weight=None):
+        """Σ_j a_kj (Ad_{λ_jk} aux_j − aux_k); `weight`: a further factor per edge (`delay_weight`)."""
+        per_edge = self.group.Ad_apply(nb.lam, nb.aux) - nb.own(aux)
+        return nb.sum(per_edge if weight is None else per_edge * weight[:, None])
 
     def _cons_plain(self, aux, nb):
         return nb.sum(nb.aux - nb.own(aux))
@@ -505,10 +506,7 @@ class TCGeneral(Law):
         return aux + q
 
     def consensus(self, aux, nb):
-        w = self.delay_weight(nb, gain=self.gains.k_c, reach=self.delay_reach)
-        if w is None:
-            return self._cons_algebra(aux, nb)
-        return nb.sum((self.group.Ad_apply(nb.lam, nb.aux) - nb.own(aux)) * w[:, None])
+        return self._cons_algebra(aux, nb, self.delay_weight(nb, gain=self.gains.k_c, reach=self.delay_reach))
 
     def transport(self, aux, h):
         return self._transport_algebra(aux, h)
