@@ -483,8 +483,8 @@ class BlockController:
             local = usable.local
         else:
             local = dst - self.lo if whole else np.searchsorted(agents, dst)
-        nb = Neighbourhood(len(agents), local, lam, aux_j) if ages is None else \
-            Neighbourhood(len(agents), local, lam, aux_j, age_s=ages[0], span=ages[1])
+        age_s, span = (None, None) if ages is None else ages
+        nb = Neighbourhood(len(agents), local, lam, aux_j, age_s=age_s, span=span)
         aux = self.aux[self._rows] if whole else self.aux[agents]  # a view: the law does not write into it
         dt_s = self.scenario.dt_s * min(max(span_ticks, 1), self.max_span)
         # an overflow is found and said below, by agent and variable, instead of numpy's warning
@@ -716,8 +716,7 @@ class BlockController:
                 self._latest_link[(j, k)] = (payload, tick, seq, now_ns)
 
     def _link_at(self, j: int, k: int) -> int:
-        e = self._link_pos.get((j, k))
-        return int(np.searchsorted(self._link_keys, k * self.n + j)) if e is None else e
+        return self._link_pos[(j, k)]
 
     def _link_of(self, j: int, k: int) -> InLink | None:
         """k's receiving end of j ⇝ k, for a live `swarm link`: the perfect path leaves for the per-link one."""
