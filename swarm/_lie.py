@@ -359,6 +359,14 @@ def _eye(d: int) -> np.ndarray:
     return eye
 
 
+def _eyes(shape: tuple[int, ...], d: int) -> np.ndarray:
+    """A new (*shape, d, d) array of identities, broadcast by the assignment (np.broadcast_to costs ~10 µs of
+    Python)."""
+    out = np.empty((*shape, d, d))
+    out[...] = _eye(d)
+    return out
+
+
 def _as_homogeneous(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     d = R.shape[-1] + 1
     out = np.zeros((*R.shape[:-2], d, d))
@@ -380,9 +388,7 @@ class LieGroup:
     # ---- generic ---------------------------------------------------------------------------------
     @classmethod
     def identity(cls, shape: tuple[int, ...] = ()) -> np.ndarray:
-        out = np.empty((*shape, cls.matrix_dim, cls.matrix_dim))
-        out[...] = _eye(cls.matrix_dim)  # broadcast by the assignment: np.broadcast_to costs ~10 µs of Python
-        return out
+        return _eyes(shape, cls.matrix_dim)
 
     @staticmethod
     def compose(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
@@ -963,10 +969,7 @@ class Rn(LieGroup):
 
     @classmethod
     def Ad(cls, g):
-        g = np.asarray(g, dtype=float)
-        out = np.empty((*g.shape[:-2], cls.dim, cls.dim))
-        out[...] = _eye(cls.dim)
-        return out
+        return _eyes(np.shape(g)[:-2], cls.dim)
 
     @classmethod
     def ad(cls, x):
