@@ -93,7 +93,14 @@ def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = N
     key = keys.control("fault")
     secret = parse_secret(secret_hex, source=f"${SECRET_ENV}" if from_env else f"the secret in {run}'s run.json")
     payload = Channel(Fault, secret=secret).encode(fault, key=key)
-    with ZenohBus.open(ZenohOptions(mode="client", connect=[endpoint], config_file=zenoh_config)) as bus:
+    try:
+        bus = ZenohBus.open(ZenohOptions(mode="client", connect=[endpoint], config_file=zenoh_config))
+    except Exception as exc:  # zenoh.ZError, whose module this one does not import: nothing listens there
+        if "Unable to connect" not in str(exc):
+            raise
+        raise LookupError(f"nothing answers at {endpoint}: run {run_id} has ended, or is not reachable from here") \
+            from None
+    with bus:
         return ask_coordinator(bus, keys, payload, run_id=run_id, timeout_s=timeout_s)
 
 

@@ -158,6 +158,7 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
     rng = np.random.default_rng(SEED)
     sent: Counter = Counter()
     replies: Counter = Counter()
+    queries: list = []
     try:
         lines.wait_for("coordinator: start", timeout=120)
         signer = Channel(States, secret=bytes.fromhex(secret))
@@ -175,13 +176,16 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
                 if how == "put":
                     pubs[key].put(payload)  # lose none of them
                 else:
-                    # a generous timeout: on a loaded 2-core host the coordinator's callbacks can trail by seconds
-                    got = [(r.ok or r.err).payload.to_bytes().decode().split(" (")[0]
-                           for r in s.get(key, payload=payload, timeout=60.0)]
-                    replies.update(got or ["no reply within 60 s"])
-                    if not got:
-                        print(f"no reply to query {i} at {time.monotonic():.3f}")
+                    # not awaited here: a round trip per query would let the run end before the last one is sent on a
+                    # loaded host (a query nobody serves any more ends at once, unanswered); a generous timeout, as the
+                    # coordinator's callbacks can trail by seconds there
+                    queries.append((i, s.get(key, payload=payload, timeout=60.0)))
                 sent[key, how] += 1
+            for i, handler in queries:
+                got = [(r.ok or r.err).payload.to_bytes().decode().split(" (")[0] for r in handler]
+                replies.update(got or ["no reply within 60 s"])
+                if not got:
+                    print(f"no reply to query {i} at {time.monotonic():.3f}")
             for p in pubs.values():
                 p.undeclare()
         assert proc.wait(timeout=90) == 0, lines.text()

@@ -4,6 +4,7 @@ reference for every law and channel model on the memory bus (tests/test_in_proce
 
 from __future__ import annotations
 
+import signal
 import subprocess
 
 import msgspec
@@ -126,7 +127,9 @@ def test_batches_are_validated_as_arrays():
 @pytest.mark.integration
 def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path):
 
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=6.0, seed=SEED)
+    # Longer than the faults can take on a loaded host (each is a CLI process of its own), and stopped by ^C once
+    # they are seen: a run that ended first would leave the last command nobody to reach.
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=120.0, seed=SEED)
     proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "hosted-faults", "--agents-per-process", "3",
                        "--no-ghost")
     lines = S.Lines(proc)
@@ -139,7 +142,8 @@ def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path)
             lines.wait_for(f"agent/{k}: fault: partition 0,1,2 / 3,4,5", timeout=10)
         S.acked(tmp_path, out, "kill", "4")
         lines.wait_for("agent/4: lost", timeout=5)  # its token is gone: the world and the coordinator see it
-        assert proc.wait(timeout=120) in (0, 1), lines.text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
     finally:
         if proc.poll() is None:
             proc.kill()

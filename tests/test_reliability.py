@@ -94,10 +94,14 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     poses, cmds = ticks.poses, ticks.cmds
     j = _after_largest_gap(poses)
     t_down, t_up = poses[j - 1][0], poses[j][0]
-    last_pose = max(m.tick for _, m in poses[:j])
+    # The dead world's last tick: poses go out with drop congestion, so a starved subscriber can miss the last of
+    # them; its world ticks (block) it hears all of, up to where the restarted world's count starts again at c.
+    dead = [m.tick for _, m in ticks.ticks]
+    dead = dead[:next((i for i in range(1, len(dead)) if dead[i] < dead[i - 1]), len(dead))]
+    last_pose = max(max(m.tick for _, m in poses[:j]), max(dead))
     during = [m for t, m in cmds if t_down < t < t_up]
     per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
-    print(f"world down {t_up - t_down:.2f} s: last pose tick {last_pose}, resumed from tick {c}; commands heard "
+    print(f"world down {t_up - t_down:.2f} s: last tick {last_pose}, resumed from tick {c}; commands heard "
           f"meanwhile {per_agent}, ticks {sorted({m.tick for m in during})}")
     assert t_up - t_down > 0.3  # a new interpreter, numpy and a zenoh session: well over 30 ticks of silence
     # No agent commanded on stale data while the world was down: at most the answers to the dead world's last

@@ -158,3 +158,16 @@ def test_zenoh_config_that_does_not_exist_is_a_one_line_error(tmp_path, free_end
                             timeout=60):
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
         assert "--zenoh-config: no file" in proc.stderr and "missing.json5" in proc.stderr, proc.stderr
+
+
+def test_a_fault_command_to_a_run_that_has_ended_is_a_one_line_error(tmp_path, free_endpoint, run_secret):
+    """A run's run.json outlives it: `swarm heal --run DIR` after its end finds nobody at the endpoint it names."""
+    out = tmp_path / "ended"
+    out.mkdir()
+    (out / "run.json").write_text(json.dumps({"run_id": "ended", "endpoint": free_endpoint, "secret": run_secret}))
+    named, by_endpoint = S.swarm_all(tmp_path, [("heal", "--run", str(out)), ("kill", "1", "--run", "ended", "-e",
+                                                                               free_endpoint)],
+                                     env=R.env(tmp_path) | {"LIESWARM_SECRET": run_secret}, timeout=60)
+    for proc in (named, by_endpoint):
+        assert proc.returncode == 3 and proc.stderr.count("\n") == 1, proc.stderr
+        assert f"nothing answers at {free_endpoint}: run ended has ended" in proc.stderr, proc.stderr
