@@ -26,8 +26,9 @@ DELAY_MS = 50.0
 
 @pytest.mark.realtime
 def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_path):
-    # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
+    # Longer than the commands can take on a loaded host (each `swarm fail|heal` is a process of its own), and
+    # stopped by ^C (summary, trajectory and recording still written) once the healed link has delivered a while
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=120.0, seed=SEED)
     # 3 ⇝ 2, away from the links judged below, is delayed by the channel model: its latency as agent 2 saw it
     sc = msgspec.structs.replace(sc, channel=ChannelSpec(links=[LinkOverrideSpec(edge=(3, 2), delay_ms=DELAY_MS,
                                                                                  delay_dist="constant")]))
@@ -45,7 +46,9 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
         S.acked(tmp_path, out, "heal", "0-1")
         lines.wait_for("agent/1: fault: healed 0→1", timeout=10)
         y = int(re.search(r"healed 0→1 from tick (\d+)", lines.text()).group(1))
-        assert proc.wait(timeout=60) in (0, 1), lines.text()
+        ticks.wait(y + 100)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, lines.text()
     finally:
         if ticks is not None:
             ticks.close()
@@ -84,9 +87,10 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
 
 
 def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tmp_path):
-    # 10 s: each `swarm fail|link|…` is a process of its own (seconds of start-up on a loaded host)
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test-2")
+    # Longer than the commands can take on a loaded host (each `swarm fail|link|…` is a process of its own), and
+    # stopped by ^C once the last is seen: a run that ended first would leave a command nobody to reach
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=120.0, seed=SEED)
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "fault-test-2", "--no-ghost")
     lines = S.Lines(proc)
     try:
         lines.wait_for("coordinator: start", timeout=60)
@@ -100,7 +104,8 @@ def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tm
             lines.wait_for(f"agent/{k}: fault: partition 0,1 / 2,3", timeout=10)
         S.acked(tmp_path, out, "kill", "3")
         lines.wait_for("agent/3: lost", timeout=5)
-        assert proc.wait(timeout=60) in (0, 1), lines.text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, lines.text()
     finally:
         if proc.poll() is None:
             proc.kill()
