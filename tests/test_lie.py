@@ -451,7 +451,8 @@ def test_se2_closed_forms(seed, r1, r2):
     ginv = SE2.inverse(g)
     close(SE2.rotation(ginv), R.T, 0.0, "inverse rotation")
     close(SE2.translation(ginv), -R.T @ r, 1e-14, "inverse translation")
-    close(SE2.heading(g), math.atan2(s, c), 0.0, "heading")
+    # numpy's arctan2 (a vectorised kernel) and libm's atan2 can differ in the last bit (seen: 5.6e-17)
+    close(SE2.heading(g), math.atan2(s, c), 1e-15, "heading")
 
 
 @settings(max_examples=N, deadline=None)
