@@ -31,18 +31,27 @@ run: $(STAMP)
 JOBS ?= 2
 PARALLEL := -n $(JOBS) --dist loadgroup
 
+# The tests start a few hundred Python processes (world, agents, coordinators, CLI commands), each importing the
+# project: with its bytecode compiled once here, none spends ~0.1 s of CPU compiling it again, which a host that
+# sets PYTHONDONTWRITEBYTECODE (as this project's Dockerfile does, and some CI images) would cost every one of them.
+# compileall rewrites only what changed; a stale .pyc is never used (Python checks it against the source).
+COMPILE := $(BIN)/python -m compileall -q -j 0 swarm topology agent sim_world coordinator bench tests
+
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(COMPILE)
 	$(BIN)/python -m pytest -q $(PARALLEL) -m "not realtime"
 	$(BIN)/python -m pytest -q -m realtime
 
 # The two halves of `make test` (docs/development.md#tests): everything in one process, and the real processes
 # over real zenoh on loopback; each with its realtime tests alone at the end.
 test-unit: $(STAMP)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q $(PARALLEL) -m "not integration and not realtime"
 	$(BIN)/python -m pytest -q -m "realtime and not integration"
 
 test-integration: $(STAMP)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q $(PARALLEL) -m "integration and not realtime"
 	$(BIN)/python -m pytest -q -m "integration and realtime"
 
