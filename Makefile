@@ -36,6 +36,9 @@ PARALLEL := -n $(JOBS) --dist loadgroup
 # sets PYTHONDONTWRITEBYTECODE (as this project's Dockerfile does, and some CI images) would cost every one of them.
 # compileall rewrites only what changed; a stale .pyc is never used (Python checks it against the source).
 COMPILE := $(BIN)/python -m compileall -q -j 0 swarm topology agent sim_world coordinator bench tests
+# And pytest keeps its assertion-rewritten test modules only where Python may write bytecode: without it, each
+# pytest process (each worker, then the realtime half) spends seconds rewriting every test module again.
+test test-unit test-integration: export PYTHONDONTWRITEBYTECODE :=
 
 test: $(STAMP)
 	$(BIN)/ruff check .
