@@ -200,6 +200,8 @@ class Row(NamedTuple):
 class Ticks:
     """Follows the run's world/tick feed over zenoh, to wait for a tick instead of sleeping. With `record`, it also
     keeps every tick, pose and command it hears, in arrival order: (monotonic s, message) in `ticks`, `poses`, `cmds`.
+    Poses and commands are kept as they came and decoded when read: a callback that only appends keeps this
+    process's view of the run close behind it on a loaded host, where decoding each one made it trail by seconds.
     `info` is the run's run.json."""
 
     def __init__(self, sc: Scenario, info: dict, *, record: bool = False) -> None:
@@ -208,10 +210,9 @@ class Ticks:
         self.cond = threading.Condition()
         self.tick = -1
         self.ticks: list = []
-        self.poses: list = []
-        self.cmds: list = []
-        chs = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
-                           secret=bytes.fromhex(info["secret"]), n_steps=sc.n_steps)
+        self._raw: dict[str, list] = {"poses": [], "cmds": []}
+        self._chs = chs = channels_for(sc.lie_group(), n_agents=sc.n_agents, aux_dim=sc.build_law().aux_dim,
+                                       secret=bytes.fromhex(info["secret"]), n_steps=sc.n_steps)
         self.session = open_session(ZenohOptions(mode="client", connect=[info["endpoint"]]))
         keys = Keys(info["run_id"])
 
@@ -224,20 +225,32 @@ class Ticks:
                         self.ticks.append((time.monotonic(), msg))
                     self.cond.notify_all()
 
-        def keeper(channel, into):
+        def keeper(into: list):
             def on_sample(sample):
-                rows = chs[channel].decode(sample.payload.to_bytes(), key=str(sample.key_expr))
-                if rows is not None:
-                    now = time.monotonic()
-                    with self.cond:  # one record per agent of the message's block
-                        into.extend((now, Row(int(k), rows.tick, None if channel == "cmds" else rows.g[i]))
-                                    for i, k in enumerate(rows.agents.tolist()))
+                into.append((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))  # list.append: atomic
             return on_sample
 
         self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
         if record:
-            self.subs += [self.session.declare_subscriber(keys.poses("*"), keeper("poses", self.poses)),
-                          self.session.declare_subscriber(keys.cmds("*"), keeper("cmds", self.cmds))]
+            self.subs += [self.session.declare_subscriber(keys.poses("*"), keeper(self._raw["poses"])),
+                          self.session.declare_subscriber(keys.cmds("*"), keeper(self._raw["cmds"]))]
+
+    def _decoded(self, channel: str) -> list:
+        out = []
+        for now, key, payload in list(self._raw[channel]):
+            rows = self._chs[channel].decode(payload, key=key)
+            if rows is not None:  # one record per agent of the message's block
+                out.extend((now, Row(int(k), rows.tick, None if channel == "cmds" else rows.g[i]))
+                           for i, k in enumerate(rows.agents.tolist()))
+        return out
+
+    @property
+    def poses(self) -> list:
+        return self._decoded("poses")
+
+    @property
+    def cmds(self) -> list:
+        return self._decoded("cmds")
 
     def wait(self, tick: int, timeout: float = 30.0) -> None:
         with self.cond:

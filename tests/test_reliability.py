@@ -59,11 +59,6 @@ def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
     assert summary["convergence"]["coordinated"], summary["convergence"]
 
 
-def _after_largest_gap(log: list) -> int:
-    """The index of the first message after the longest silence in an arrival-ordered (monotonic s, msg) log."""
-    return int(np.argmax(np.diff([t for t, _ in log]))) + 1
-
-
 def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     from sim_world._dynamics import integrate
 
@@ -90,9 +85,12 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     assert summary["convergence"]["coordinated"]
     assert S.wait_gone("rel-world", timeout_s=5) == []
     c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
-    # The outage, as the test's own subscriber heard it: the longest silence of the world's poses.
+    # The outage, as the test's own subscriber heard it: from the dead world's last pose to the restarted world's
+    # first, the first pose of a tick ≤ c after the dead world had gone past c (found by the ticks, not by the
+    # longest silence: a starved subscriber has silences of its own).
     poses, cmds = ticks.poses, ticks.cmds
-    j = _after_largest_gap(poses)
+    past = np.maximum.accumulate([m.tick for _, m in poses])
+    j = next(i for i in range(1, len(poses)) if poses[i][1].tick <= c < past[i - 1])
     t_down, t_up = poses[j - 1][0], poses[j][0]
     # The dead world's last tick: poses go out with drop congestion, so a starved subscriber can miss the last of
     # them; its world ticks (block) it hears all of, up to where the restarted world's count starts again at c.
