@@ -79,7 +79,8 @@ def test_realtime_coordinates(name, overrides, tmp_path):
 @pytest.mark.realtime
 @pytest.mark.integration
 def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=4.0, seed=SEED)
+    # killed as the run starts and lost within a second: 2.5 s leave the others 150 ticks and more to go on
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=2.5, seed=SEED)
     proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test", "--no-ghost")
     lines = S.Lines(proc)
     try:

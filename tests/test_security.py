@@ -120,7 +120,8 @@ def test_a_lockstep_run_over_tls_coordinates_and_a_client_without_the_ca_is_refu
     config = tmp_path / "tls.json5"
     config.write_text(json.dumps({"transport": {"link": {"protocols": ["tls"], "tls": {
         "root_ca_certificate": tls["ca"], "listen_private_key": tls["node-key"], "listen_certificate": tls["node"]}}}}))
-    sc = R.scenario("tc-general-so3-ring", n_agents=4, duration_s=8.0, seed=SEED)
+    # lockstep: the run is the reference's, below eps = 1e-2 from 3.27 s
+    sc = R.scenario("tc-general-so3-ring", n_agents=4, duration_s=5.0, seed=SEED)
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
     endpoint = "tls/127.0.0.1:" + free_tcp_endpoint().rsplit(":", 1)[1]
     proc, out = S.spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "tls-run", "--listen", endpoint,
