@@ -22,8 +22,9 @@ SEED = 20261213
 
 
 def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
-    # k_c = k_p = 3: undisturbed, the reference is below ε within 1 s; the run leaves the rejoined agent ≥ 3 s
-    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=8.0, seed=SEED,
+    # k_c = k_p = 3: undisturbed, the reference is below ε within 1 s. The run is stopped by ^C 3 s of the world's
+    # clock after the rejoin, however long the kill and the new process took on a loaded host.
+    sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=120.0, seed=SEED,
                     gains=GainsSpec(k_c=3.0, k_p=3.0))
     proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-rejoin", "--no-ghost")
     lines = S.Lines(proc)
@@ -42,7 +43,10 @@ def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
                                                 "-e", info["endpoint"], "-l", "tcp/127.0.0.1:0"),
                                     env=env, cwd=R.ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         lines.wait_for("agent/1: rejoined: at tick", timeout=30)
-        assert proc.wait(timeout=60) == 0, lines.text()
+        back = int(re.search(r"agent/1: rejoined: at tick (\d+)", lines.text()).group(1))
+        ticks.wait(back + round(3.0 / sc.dt_s))
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
         assert rejoined.wait(timeout=30) == 0, rejoined.stdout.read()
     finally:
         for p in (proc, rejoined):
