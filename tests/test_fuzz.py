@@ -125,7 +125,8 @@ def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, 
 def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, monkeypatch):
     """Every key of a live realtime run that mixes a hosted block (agents 0-1 in one process) with agents 2 and
     3 on their own, the fault channel included (as the agents hear it, and as queries to the coordinator)."""
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, seed=SEED)
+    # at 50 Hz: what is judged is each payload's rejection, not the tick rate, and half the ticks cost half
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, dt_s=0.02, seed=SEED)
     secret = "5a" * 32
     monkeypatch.setenv("LIESWARM_SECRET", secret)  # the children's, and the coordinator's (R.env copies it)
     run_id, endpoint = "fuzz10k", free_tcp_endpoint()
