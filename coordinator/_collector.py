@@ -22,9 +22,9 @@ from swarm.report import target_error
 from swarm.scenario import Scenario, initial_state
 from swarm.text import agents_text
 from swarm.ticks import steps_ceil
-from swarm.trajectory import DeliveredEdges, Trajectory
+from swarm.trajectory import DeliveredEdges, TickBatch, Trajectory
 
-__all__ = ["Collector", "HeldTicks", "TickRows", "carry_aux"]
+__all__ = ["Collector", "HeldTicks", "carry_aux"]
 
 
 @dataclass(frozen=True)
@@ -34,21 +34,6 @@ class HeldTicks:
     ticks: np.ndarray  # (B,) int64
     complete: np.ndarray  # (B,) bool: every agent the world integrated at the tick has its state and command in
     arrived_s: np.ndarray  # (B,) time.monotonic() when the world's tick first arrived
-
-
-@dataclass(frozen=True)
-class TickRows:
-    """Copies of some ticks' rows, in the trajectory's shapes; aux carried forward as the trajectory carries it."""
-
-    ticks: np.ndarray  # (B,) int64
-    g: np.ndarray  # (B, N, d, d)
-    xi: np.ndarray  # (B, N, n)
-    aux: np.ndarray  # (B, N, m), NaN where dead
-    alive: np.ndarray  # (B, N) bool
-    edges: DeliveredEdges  # the delivered graph of the B ticks
-    latency_ms: np.ndarray  # (B, N): a state's publication → the coordinator, NaN where none came
-    states: np.ndarray  # (B,) int: state rows heard for the tick so far (repeats included)
-    sensed: np.ndarray | None = None  # (B, N, N) uint8, relative sensing: s[k, j] = 1 when k's sensors reported j
 
 
 def carry_aux(aux: np.ndarray, alive: np.ndarray, before: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -334,16 +319,17 @@ class Collector:
             arrived = self._tick_at[ticks]
         return HeldTicks(ticks.astype(np.int64), ~missing.any(axis=1), arrived)
 
-    def rows(self, ticks: np.ndarray, *, aux_before: np.ndarray | None) -> tuple[TickRows, np.ndarray | None]:
-        """Copies of these held ticks' rows, aux carried from `aux_before` (see carry_aux); returns them and the
-        carry for the ticks after them."""
+    def rows(self, ticks: np.ndarray, *,
+             aux_before: np.ndarray | None) -> tuple[TickBatch, np.ndarray, np.ndarray | None]:
+        """Copies of these held ticks' rows, aux carried from `aux_before` (see carry_aux); returns them, the state
+        rows heard for each tick so far (repeats included) and the carry for the ticks after them."""
         ticks = np.asarray(ticks, dtype=np.int64)
         with self.lock:
             g, xi, aux, alive = self._g[ticks], self._xi[ticks], self._aux[ticks], self._alive[ticks]
             edges, lat, states = self._edges.of(ticks), self._latency_ms[ticks], self._states_heard[ticks]
             sensed = None if self._sensed is None else self._sensed[ticks]
         aux, carry = carry_aux(aux, alive, aux_before)
-        return TickRows(ticks, g, xi, aux, alive, edges, lat, states.astype(np.int64), sensed), carry
+        return TickBatch(ticks, g, xi, aux, alive, edges, lat, sensed), states.astype(np.int64), carry
 
     def heard_through(self, tick: int) -> tuple[int, int]:
         """(ticks held, state rows heard for them) over ticks 0..tick."""

@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "Trajectory", "unique_ints"]
+from swarm._ticks import steps as _steps
+
+__all__ = ["DENSE_MAX_ENTRIES", "DeliveredEdges", "TickBatch", "Trajectory", "unique_ints"]
 
 # `dense` refuses above this many T·N·N entries (1 GB of uint8): the edge list is the form that scales.
 DENSE_MAX_ENTRIES = 1_000_000_000
@@ -273,6 +275,39 @@ class Trajectory:
                        aux_labels=tuple(str(s) for s in z["aux_labels"]) if "aux_labels" in z.files else (),
                        scenario_toml=str(z["scenario"]) if "scenario" in z.files else "",
                        alive=z["alive"] if "alive" in z.files else None)
+
+
+@dataclass
+class TickBatch:
+    """Consecutive recorded ticks of a run, in the trajectory contract's shapes."""
+
+    ticks: np.ndarray  # (B,) int
+    g: np.ndarray  # (B, N, d, d)
+    xi: np.ndarray  # (B, N, n)
+    aux: np.ndarray  # (B, N, m), NaN where dead
+    alive: np.ndarray  # (B, N) bool
+    edges: DeliveredEdges  # the delivered graph of the B ticks: j ⇝ k when j's state went into k's command
+    latency_ms: np.ndarray | None = None  # (B, N): state publication → coordinator, NaN where unknown
+    sensed: np.ndarray | None = None  # (B, N, N) uint8, relative sensing: s[k, j] = 1 when k sensed j
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+    def rows(self, keep: np.ndarray) -> TickBatch:
+        return TickBatch(self.ticks[keep], self.g[keep], self.xi[keep], self.aux[keep], self.alive[keep],
+                         self.edges.take(keep), None if self.latency_ms is None else self.latency_ms[keep],
+                         None if self.sensed is None else self.sensed[keep])
+
+    def agents(self, ids: np.ndarray) -> TickBatch:
+        """The agents `ids` of every tick, without the edges (a subset has none of its own: empty)."""
+        return TickBatch(self.ticks, self.g[:, ids], self.xi[:, ids], self.aux[:, ids], self.alive[:, ids],
+                         DeliveredEdges.empty(len(self), len(ids)))
+
+    @classmethod
+    def of(cls, traj: Trajectory, sl: slice = slice(None)) -> TickBatch:
+        ticks = _steps(np.asarray(traj.t[sl], dtype=float), traj.dt_s)
+        return cls(ticks, traj.g[sl], traj.xi[sl], traj.aux[sl], np.asarray(traj.alive[sl], dtype=bool),
+                   traj.edges.take(sl))
 
 
 def _rebuild(fields: dict) -> Trajectory:

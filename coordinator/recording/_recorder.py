@@ -252,14 +252,12 @@ class Recorder:
         n = len(ready) if ready.all() else int(np.argmin(ready))
         if n == 0:
             return
-        rows, self._carry = self.collector.rows(held.ticks[:n], aux_before=self._carry)
-        self._last_written = int(rows.ticks[-1])
+        batch, states, self._carry = self.collector.rows(held.ticks[:n], aux_before=self._carry)
+        self._last_written = int(batch.ticks[-1])
         self._ticks_written += n
-        self._states_written += int(rows.states.sum())
-        batch = TickBatch(rows.ticks, rows.g, rows.xi, rows.aux, rows.alive, rows.edges, rows.latency_ms,
-                          rows.sensed)
+        self._states_written += int(states.sum())
         self.log.log_batch(batch)
-        for i, t in enumerate(rows.ticks.tolist()):
+        for i, t in enumerate(batch.ticks.tolist()):
             self.written[t] = _row_digest(batch, i)
 
     def _rewrite(self, b: TickBatch, *, revision: int) -> list[int]:

@@ -22,7 +22,7 @@ from swarm import metrics as M
 from swarm.report import error_series
 from swarm.scenario import Scenario
 from swarm.ticks import steps
-from swarm.trajectory import DeliveredEdges, Trajectory, unique_ints
+from swarm.trajectory import DeliveredEdges, TickBatch, Trajectory, unique_ints
 from topology import (
     LinkFaults,
     MarkovSchedule,
@@ -87,39 +87,6 @@ def rgba(rgb: np.ndarray, alpha: int) -> np.ndarray:
 
 
 # -- batches -----------------------------------------------------------------------------------------------------
-@dataclass
-class TickBatch:
-    """Consecutive recorded ticks of a run, in the trajectory contract's shapes."""
-
-    ticks: np.ndarray  # (B,) int
-    g: np.ndarray  # (B, N, d, d)
-    xi: np.ndarray  # (B, N, n)
-    aux: np.ndarray  # (B, N, m), NaN where dead
-    alive: np.ndarray  # (B, N) bool
-    edges: DeliveredEdges  # the delivered graph of the B ticks: j ⇝ k when j's state went into k's command
-    latency_ms: np.ndarray | None = None  # (B, N): state publication → coordinator, NaN where unknown
-    sensed: np.ndarray | None = None  # (B, N, N) uint8, relative sensing: s[k, j] = 1 when k sensed j
-
-    def __len__(self) -> int:
-        return len(self.ticks)
-
-    def rows(self, keep: np.ndarray) -> TickBatch:
-        return TickBatch(self.ticks[keep], self.g[keep], self.xi[keep], self.aux[keep], self.alive[keep],
-                         self.edges.take(keep), None if self.latency_ms is None else self.latency_ms[keep],
-                         None if self.sensed is None else self.sensed[keep])
-
-    def agents(self, ids: np.ndarray) -> TickBatch:
-        """The agents `ids` of every tick, without the edges (a subset has none of its own: empty)."""
-        return TickBatch(self.ticks, self.g[:, ids], self.xi[:, ids], self.aux[:, ids], self.alive[:, ids],
-                         DeliveredEdges.empty(len(self), len(ids)))
-
-    @classmethod
-    def of(cls, traj: Trajectory, sl: slice = slice(None)) -> TickBatch:
-        ticks = steps(np.asarray(traj.t[sl], dtype=float), traj.dt_s)
-        return cls(ticks, traj.g[sl], traj.xi[sl], traj.aux[sl], np.asarray(traj.alive[sl], dtype=bool),
-                   traj.edges.take(sl))
-
-
 def changed_rows(x: np.ndarray, before: np.ndarray | None) -> np.ndarray:
     """Rows of x (B, ...) that differ from the row before them (`before` ahead of the first; None: changed)."""
     diff = np.any((x[1:] != x[:-1]).reshape(max(0, len(x) - 1), int(np.prod(x.shape[1:]))), axis=1)
