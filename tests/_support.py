@@ -231,9 +231,17 @@ class Ticks:
             return on_sample
 
         self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
+        # (monotonic s, alive) of each change of the world's token: its poses heard before a DELETE are the dead
+        # world's (they reached this session before the loss of its link did), those after are a successor's
+        self.world_token: list[tuple[float, bool]] = []
+        self._watch = None
         if record:
+            from swarm.transport import LivelinessWatcher
+
             self.subs += [self.session.declare_subscriber(keys.poses("*"), keeper(self._raw["poses"])),
                           self.session.declare_subscriber(keys.cmds("*"), keeper(self._raw["cmds"]))]
+            self._watch = LivelinessWatcher(self.session, keys.alive("world"), on_change=lambda _key, alive:
+                                            self.world_token.append((time.monotonic(), alive)))
 
     def _decoded(self, channel: str) -> list:
         out = []
@@ -259,6 +267,8 @@ class Ticks:
     def close(self) -> None:
         for sub in self.subs:
             sub.undeclare()
+        if self._watch is not None:
+            self._watch.close()
         self.session.close()
 
 

@@ -90,11 +90,12 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     assert S.wait_gone("rel-world", timeout_s=5) == []
     c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
     # The outage, as the test's own subscriber heard it: from the dead world's last pose to the restarted world's
-    # first, the first pose of a tick ≤ c after the dead world had gone past c (found by the ticks, not by the
-    # longest silence: a starved subscriber has silences of its own).
+    # first, the first heard after its token's DELETE (found by the token, not by the longest silence: a starved
+    # subscriber has silences of its own, and the ticks alone cannot tell a world killed just after its
+    # checkpoint from the one resumed from it).
     poses, cmds = ticks.poses, ticks.cmds
-    past = np.maximum.accumulate([m.tick for _, m in poses])
-    j = next(i for i in range(1, len(poses)) if poses[i][1].tick <= c < past[i - 1])
+    t_gone = next(t for t, alive in ticks.world_token if not alive)
+    j = next(i for i, (t, _) in enumerate(poses) if t > t_gone)
     t_down, t_up = poses[j - 1][0], poses[j][0]
     # The dead world's last tick: poses go out with drop congestion, so a starved subscriber can miss the last of
     # them; its world ticks (block) it hears all of, up to where the restarted world's count starts again at c.
