@@ -106,10 +106,11 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
     print(f"world down {t_up - t_down:.2f} s: last tick {last_pose}, resumed from tick {c}; commands heard "
           f"meanwhile {per_agent}, ticks {sorted({m.tick for m in during})}")
-    assert t_up - t_down > 0.3  # a new interpreter, numpy and a zenoh session: well over 30 ticks of silence
+    # a new interpreter, numpy and a zenoh session: 0.27 to 0.9 s of silence seen, and never under 15 periods
+    assert t_up - t_down > 0.15
     # No agent commanded on stale data while the world was down: at most the answers to the dead world's last
     # poses were still in flight, all computed from poses it had sent (an agent commanding on regardless would
-    # have sent one per period, ≥ 30 here). In flight as this test's subscriber hears them: on a loaded host its
+    # have sent one per period, ≥ 15 here). In flight as this test's subscriber hears them: on a loaded host its
     # callbacks trail, and a command sent before the last pose it heard can reach it after (3 seen).
     assert all(m.tick <= last_pose for m in during), sorted(m.tick for m in during)
     assert max(per_agent.values()) <= 5, per_agent
