@@ -19,6 +19,8 @@ Method
   secret and the key made once per key and copied per message); RFC 2104 written out by hand over `hashlib`
   with the same per-key state, kept in this file only as the comparison baseline (`_HandWrittenChannel`); and a
   fresh `hmac.new` per message, which shows what the per-key state saves. All three must give the same tag.
+* Uniform connectivity: `topology.uniform_connectivity` (what `swarm check` runs on a recording's delivered
+  adjacency) over 6,000 ticks of 10 agents with every link up 5 % of the ticks at random, 5,701 windows of 3 s.
 * Wire path of a block's `States` (raw little-endian buffers): for a block of N = 1, 100 and 10,000 SE(3) agents,
   encode (StateRows → msgpack) + sign, then verify + decode + validate (`Channel.decode` with the run's shape,
   finiteness and orthogonality checks, back to StateRows), in µs per message and per agent.
@@ -37,6 +39,7 @@ from sim_world import ReferenceSwarm
 from swarm.lie import SE2, SE3, SO3, LieGroup
 from swarm.scenario import load_scenario
 from swarm.wire import Channel, Keys, StateRows, channels_for, format_block
+from topology import uniform_connectivity
 
 __all__ = ["TITLE", "run", "summary"]
 
@@ -51,6 +54,7 @@ _REF_SECTION = "Reference swarm (ReferenceSwarm.step, no recording)"
 _SIGN_SECTION = "Message signing (HMAC-SHA256 tag, µs per message)"
 _SIGN_SCENARIO = "tc-general-se3-ring"
 _WIRE_SECTION = "States of a block on the wire (encode + sign + decode + validate)"
+_CONN_SECTION = "Uniform connectivity of a recorded adjacency (topology.uniform_connectivity)"
 _WIRE_SIZES = (1, 100, 10_000)
 _SEED = 20261213
 
@@ -264,6 +268,21 @@ def _wire_rows(*, repeat: int, rounds: int) -> list[dict]:
             for n, size, _, _, (enc, dec) in cases]
 
 
+def _connectivity_rows(*, repeat: int, rounds: int) -> list[dict]:
+    """`swarm check`'s uniform-connectivity verdict over a recorded adjacency: 6,000 ticks of 10 agents, each link
+    up 5 % of the ticks at random (seed 0), windows of 3 s every tick at dt = 0.01 s, δ = 0.1 s: 5,701 windows."""
+    a = np.random.default_rng(0).random((6000, 10, 10)) < 0.05
+    n_windows = uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1).n_windows
+    if n_windows != 6000 - 300 + 1:
+        raise AssertionError(f"uniform_connectivity: {n_windows} windows, not {6000 - 300 + 1}")
+    best = float("inf")
+    for _ in range(rounds):
+        best = min(best, _batch_time_s(lambda: uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1),
+                                       repeat=repeat))
+    return [{"section": _CONN_SECTION, "ticks": 6000, "N": 10, "windows": n_windows, "ms": best * 1e3,
+             "µs per window": best * 1e6 / n_windows}]
+
+
 def run(quick: bool) -> list[dict]:
     """quick: batches of 1,000 and loops of 100, one round of three repeats; N = 10,000 and 100,000 are still
     measured."""
@@ -271,10 +290,10 @@ def run(quick: bool) -> list[dict]:
     if quick:
         rows = _lie_rows(n_batch=1_000, n_loop=100, repeat=3, rounds=1)
         return (rows + _reference_rows(sizes=sizes, repeat=3, rounds=1) + _sign_rows(repeat=3, rounds=2)
-                + _wire_rows(repeat=3, rounds=1))
+                + _wire_rows(repeat=3, rounds=1) + _connectivity_rows(repeat=1, rounds=1))
     rows = _lie_rows(n_batch=10_000, n_loop=1_000, repeat=3, rounds=3)
     return (rows + _reference_rows(sizes=sizes, repeat=4, rounds=3) + _sign_rows(repeat=5, rounds=5)
-            + _wire_rows(repeat=5, rounds=3))
+            + _wire_rows(repeat=5, rounds=3) + _connectivity_rows(repeat=3, rounds=3))
 
 
 def summary(rows: list[dict]) -> list[str]:
@@ -301,4 +320,7 @@ def summary(rows: list[dict]) -> list[str]:
             who = "one agent" if r["N"] == 1 else f"{r['N']:,} agents"
             out.append(f"States of {who} ({r['bytes']:,} B): encode + sign + decode + validate "
                        f"{r['total µs / agent']:.2f} µs per agent")
+        if r.get("section") == _CONN_SECTION:
+            out.append(f"uniform connectivity of {r['ticks']:,} ticks × {r['N']} agents ({r['windows']:,} windows): "
+                       f"{r['ms']:.0f} ms")
     return out

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -443,13 +442,11 @@ def test_contiguous_versus_cumulative():
     assert not short.connected and short.n_windows == 0 and "not enough data" in short.reason
 
 
-def test_connectivity_speed(rng):
+def test_connectivity_over_a_long_sparse_record_judges_every_window(rng):
+    # its speed is measured by `python -m bench core` (docs/benchmarks.md#core), not here
     a = rng.random((6000, 10, 10)) < 0.05
-    t0 = time.perf_counter()
     rep = uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1)
-    elapsed = time.perf_counter() - t0
     assert rep.n_windows == 6000 - 300 + 1
-    assert elapsed < 3.0  # ≈ 0.1 s here; generous for loaded CI machines
 
 
 def test_uniform_connectivity_by_graph_search_equals_the_dense_check(monkeypatch):
