@@ -4,6 +4,8 @@ coordinates."""
 
 from __future__ import annotations
 
+import json
+import signal
 import subprocess
 import time
 from collections import Counter
@@ -125,8 +127,10 @@ def _hostile(rng: np.random.Generator, channel: str, key: str, signer: Channel, 
 def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, monkeypatch):
     """Every key of a live realtime run that mixes a hosted block (agents 0-1 in one process) with agents 2 and
     3 on their own, the fault channel included (as the agents hear it, and as queries to the coordinator)."""
-    # at 50 Hz: what is judged is each payload's rejection, not the tick rate, and half the ticks cost half
-    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=10.0, dt_s=0.02, seed=SEED)
+    # At 50 Hz: what is judged is each payload's rejection, not the tick rate, and half the ticks cost half. Long
+    # enough for the payloads on a loaded host (the puts block while receivers trail), and stopped by ^C once they
+    # are all sent and answered and the world has run the 10 s the swarm needs to coordinate.
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=120.0, dt_s=0.02, seed=SEED)
     secret = "5a" * 32
     monkeypatch.setenv("LIESWARM_SECRET", secret)  # the children's, and the coordinator's (R.env copies it)
     run_id, endpoint = "fuzz10k", free_tcp_endpoint()
@@ -160,8 +164,10 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
     sent: Counter = Counter()
     replies: Counter = Counter()
     queries: list = []
+    ticks = None
     try:
         lines.wait_for("coordinator: start", timeout=120)
+        ticks = S.Ticks(sc, json.loads((out / "run.json").read_text()))
         signer = Channel(States, secret=bytes.fromhex(secret))
         with open_session(ZenohOptions(mode="peer", connect=[endpoint])) as s:
             with LivelinessWatcher(s, keys.alive_all()) as watcher:
@@ -189,13 +195,17 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
                     print(f"no reply to query {i} at {time.monotonic():.3f}")
             for p in pubs.values():
                 p.undeclare()
-        assert proc.wait(timeout=90) == 0, lines.text()
+        ticks.wait(round(10.0 / sc.dt_s), timeout=120)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=90) == 130, lines.text()  # interrupted, everything written
         # the run's last lines say what it rejected, without opening summary.json
         lines.thread.join(timeout=30)  # the reader has the whole output once the pipe closes
         assert "counted (summary.json): " in lines.text() and " messages rejected (" in lines.text(), lines.text()
         codes = {name: c.wait(timeout=30) for name, c in children.items()}
         assert set(codes.values()) == {0}, (codes, [p.read_text()[-2000:] for p in tmp_path.glob("*.log")])
     finally:
+        if ticks is not None:
+            ticks.close()
         for p in (proc, *children.values()):
             if p.poll() is None:
                 p.kill()
