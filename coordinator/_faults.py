@@ -95,9 +95,7 @@ def send_fault(fault: Fault, *, run: str | None = None, endpoint: str | None = N
     payload = Channel(Fault, secret=secret).encode(fault, key=key)
     try:
         bus = ZenohBus.open(ZenohOptions(mode="client", connect=[endpoint], config_file=zenoh_config))
-    except Exception as exc:  # zenoh.ZError, whose module this one does not import: nothing listens there
-        if "Unable to connect" not in str(exc):
-            raise
+    except ConnectionError:  # nothing listens there: a run's run.json outlives it
         raise LookupError(f"nothing answers at {endpoint}: run {run_id} has ended, or is not reachable from here") \
             from None
     with bus:

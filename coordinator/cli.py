@@ -526,6 +526,9 @@ def main(argv: list[str] | None = None) -> int:
     except SecretError as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:  # a client whose endpoints all refuse: the run cannot be reached
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         return 130
 

@@ -394,7 +394,13 @@ class ZenohBus:
 
     @classmethod
     def open(cls, opts: ZenohOptions) -> ZenohBus:
-        return cls(open_session(opts))
+        """Raises ConnectionError (one line) when a client reaches none of its endpoints."""
+        try:
+            return cls(open_session(opts))
+        except zenoh.ZError as exc:
+            if not str(exc).startswith("Unable to connect"):
+                raise
+            raise ConnectionError(f"nothing answers at {', '.join(opts.connect) or 'no endpoint'}") from None
 
     def publisher(self, key: str, *, congestion: Congestion, express: bool = False,
                   priority: PriorityName = "data") -> zenoh.Publisher:

@@ -172,3 +172,14 @@ def test_a_fault_command_to_a_run_that_has_ended_is_a_one_line_error(tmp_path, f
     for proc in (named, by_endpoint):
         assert proc.returncode == 3 and proc.stderr.count("\n") == 1, proc.stderr
         assert f"nothing answers at {free_endpoint}: run ended has ended" in proc.stderr, proc.stderr
+
+
+def test_a_client_node_whose_endpoint_nobody_serves_is_a_one_line_error(tmp_path, free_endpoint, run_secret):
+    """`swarm world|agent -m client -e ENDPOINT` with nothing there: exit 3, one line, not zenoh's traceback."""
+    path = str(R.write(R.scenario("lic-se2-ring", n_agents=2, duration_s=1.0), tmp_path))
+    client = ("--run-id", "x", "-m", "client", "-e", free_endpoint)
+    for proc in S.swarm_all(tmp_path, [("world", path, *client), ("agent", "--id", "0", path, *client),
+                                       ("agent", "--ids", "0-1", path, *client)],
+                            env=R.env(tmp_path) | {"LIESWARM_SECRET": run_secret}, timeout=60):
+        assert proc.returncode == 3 and proc.stderr.count("\n") == 1, proc.stderr
+        assert f"nothing answers at {free_endpoint}" in proc.stderr, proc.stderr
