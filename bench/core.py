@@ -272,13 +272,14 @@ def _connectivity_rows(*, repeat: int, rounds: int) -> list[dict]:
     """`swarm check`'s uniform-connectivity verdict over a recorded adjacency: 6,000 ticks of 10 agents, each link
     up 5 % of the ticks at random (seed 0), windows of 3 s every tick at dt = 0.01 s, δ = 0.1 s: 5,701 windows."""
     a = np.random.default_rng(0).random((6000, 10, 10)) < 0.05
-    n_windows = uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1).n_windows
+
+    def check():
+        return uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1)
+
+    n_windows = check().n_windows
     if n_windows != 6000 - 300 + 1:
         raise AssertionError(f"uniform_connectivity: {n_windows} windows, not {6000 - 300 + 1}")
-    best = float("inf")
-    for _ in range(rounds):
-        best = min(best, _batch_time_s(lambda: uniform_connectivity(a, dt_s=0.01, window_s=3.0, delta_s=0.1),
-                                       repeat=repeat))
+    best = min(_batch_time_s(check, repeat=repeat) for _ in range(rounds))
     return [{"section": _CONN_SECTION, "ticks": 6000, "N": 10, "windows": n_windows, "ms": best * 1e3,
              "µs per window": best * 1e6 / n_windows}]
 

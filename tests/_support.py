@@ -231,8 +231,8 @@ class Ticks:
             return on_sample
 
         self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
-        # (monotonic s, alive) of each change of the world's token: its poses heard before a DELETE are the dead
-        # world's (they reached this session before the loss of its link did), those after are a successor's
+        # (monotonic s, alive) of each change of the world's token as this session hears it: what the world sent
+        # before it died arrives ahead of the token's DELETE, what a world started after it arrives behind it
         self.world_token: list[tuple[float, bool]] = []
         self._watch = None
         if record:

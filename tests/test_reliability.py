@@ -98,10 +98,8 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     j = next(i for i, (t, _) in enumerate(poses) if t > t_gone)
     t_down, t_up = poses[j - 1][0], poses[j][0]
     # The dead world's last tick: poses go out with drop congestion, so a starved subscriber can miss the last of
-    # them; its world ticks (block) it hears all of, up to where the restarted world's count starts again at c.
-    dead = [m.tick for _, m in ticks.ticks]
-    dead = dead[:next((i for i in range(1, len(dead)) if dead[i] < dead[i - 1]), len(dead))]
-    last_pose = max(max(m.tick for _, m in poses[:j]), max(dead))
+    # them; its world ticks (block) it hears all of, ahead of its token's DELETE.
+    last_pose = max(max(m.tick for _, m in poses[:j]), max(m.tick for t, m in ticks.ticks if t < t_gone))
     during = [m for t, m in cmds if t_down < t < t_up]
     per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
     print(f"world down {t_up - t_down:.2f} s: last tick {last_pose}, resumed from tick {c}; commands heard "
