@@ -97,9 +97,11 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     t_gone = next(t for t, alive in ticks.world_token if not alive)
     j = next(i for i, (t, _) in enumerate(poses) if t > t_gone)
     t_down, t_up = poses[j - 1][0], poses[j][0]
-    # The dead world's last tick: poses go out with drop congestion, so a starved subscriber can miss the last of
-    # them; its world ticks (block) it hears all of, ahead of its token's DELETE.
-    last_pose = max(max(m.tick for _, m in poses[:j]), max(m.tick for t, m in ticks.ticks if t < t_gone))
+    # The dead world's last posed tick. Poses go out with drop congestion, so a starved subscriber can miss the last
+    # of them; its world ticks (block) it hears all of, ahead of its token's DELETE. A world publishes tick t's truth
+    # at the end of period t and tick t + 1's poses right after it, so a world killed in period t + 1 has sent poses
+    # one tick past the last truth heard.
+    last_pose = max(max(m.tick for _, m in poses[:j]), 1 + max(m.tick for t, m in ticks.ticks if t < t_gone))
     during = [m for t, m in cmds if t_down < t < t_up]
     per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
     print(f"world down {t_up - t_down:.2f} s: last tick {last_pose}, resumed from tick {c}; commands heard "
