@@ -216,7 +216,7 @@ def plan_run(sc: Scenario, *, clock: str | None = None, run_id: str | None = Non
         who = ("--ids", f"{ids.start}-{ids.stop - 1}") if hosted else ("--id", str(ids.start))
         children.append(Child(name, "agents" if hosted else "agent", ids, (*base, "agent", *who, *args),
                               layout.logs / f"{name}.log"))
-    env = {**environ, **(extra_env or {}), SECRET_ENV: secret_hex}
+    env = {**_one_blas_thread(environ), **environ, **(extra_env or {}), SECRET_ENV: secret_hex}
     return RunPlan(**common, seed_endpoint=seed, coordinator_zenoh=own, children=tuple(children), env=env)
 
 
@@ -258,6 +258,19 @@ def _check(sc: Scenario, *, clock: str, run_id: str | None, topology: TopologyOp
     if topology.external and SECRET_ENV not in environ:
         raise ValueError(f"--external: set ${SECRET_ENV} to the secret the world and agents were given")
     return blocks, zenoh_config, secret_hex
+
+
+# The thread-count variables numpy's OpenBLAS reads, in its order: a child gets one BLAS thread unless one is set.
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _one_blas_thread(environ: Mapping[str, str]) -> dict[str, str]:
+    """OPENBLAS_NUM_THREADS=1 for the world and the agents, unless the environment sets a BLAS thread count. At
+    import, OpenBLAS starts a worker thread per further core, which spins for about 0.1 s of CPU before it sleeps
+    (measured: 0.22 → 0.16 CPU-s for `import numpy` on two cores); those processes multiply 3×3 to 4×4 matrices,
+    which OpenBLAS never splits across threads. The coordinator keeps them: its connectivity check multiplies
+    N × N matrices."""
+    return {} if any(v in environ for v in _BLAS_THREAD_VARS) else {"OPENBLAS_NUM_THREADS": "1"}
 
 
 def _free_endpoint() -> str:

@@ -176,3 +176,10 @@ def test_a_memory_plan_has_the_same_children_without_command_lines_or_files(tmp_
     with pytest.raises(ValueError, match=r"^recording: give the run an out_dir"):
         plan_run(_sc(), network="memory", environ=ENV)
     assert plan_run(_sc(), network="memory", environ=ENV, out_dir=tmp_path / "m").layout.root == tmp_path / "m"
+
+
+def test_children_get_one_blas_thread_unless_the_environment_sets_a_count(tmp_path):
+    assert _plan(tmp_path).env["OPENBLAS_NUM_THREADS"] == "1"
+    for var in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS"):  # a count the user chose: theirs
+        env = _plan(tmp_path, environ={**ENV, var: "4"}).env
+        assert env[var] == "4" and {v for v in env if v.endswith("_NUM_THREADS")} == {var}
