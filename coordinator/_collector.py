@@ -234,10 +234,14 @@ class Collector:
         keys = self.node.keys
         if key != keys.alive("world"):
             return
-        self.world_alive = alive
-        if not alive and not self.node.stopped.is_set():
-            self.record("world", "lost", "liveliness token gone")
+        lost = not alive and not self.node.stopped.is_set()
+        if lost:
+            # before world_alive: the supervisor that reads it False (the DELETE is in) clears world_lost to
+            # restart the world, and a set still to come would read as the restarted world lost too
             self.world_lost.set()
+        self.world_alive = alive
+        if lost:
+            self.record("world", "lost", "liveliness token gone")
 
     def release_settled(self) -> None:
         """Rows well behind the newest tick leave resident memory (they stay in the spill files)."""

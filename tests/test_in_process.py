@@ -344,6 +344,26 @@ def test_a_realtime_world_that_dies_is_restarted_from_its_checkpoint(live, tmp_p
     assert np.isfinite(result.trajectory.g).all()
 
 
+def test_the_world_is_lost_before_its_token_reads_gone():
+    """The supervisor reads the world's token as gone, then clears `world_lost` and restarts the world: a
+    `world_lost` set after that read would have it kill and restart the new world too (seen as a second restart)."""
+    from coordinator._collector import Collector
+    from swarm.bus import MemoryNetwork
+    from swarm.node import Node
+
+    sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=1.0, seed=SEED)
+    with Node(sc, role="coordinator", index=0, run_id="lost-order", bus=MemoryNetwork().open(), secret=None) as node:
+        col = Collector(node, sc, echo=lambda _line: None, realtime=True)
+        seen = []
+        record = col.record
+        col.record = lambda *a, **kw: (seen.append((col.world_alive, col.world_lost.is_set())), record(*a, **kw))
+        key = node.keys.alive("world")
+        col.on_liveliness(key, True)
+        col.on_liveliness(key, False)
+        assert seen == [(False, True)] and [e["kind"] for e in col.events] == ["lost"]
+        col.close()
+
+
 def test_a_scripted_link_event_on_a_link_the_graph_lacks_is_refused_before_anything_runs():
     from swarm.scenario import GraphSpec, ScenarioError
 
