@@ -23,6 +23,7 @@ channel model's job, in both, and the claims that depend on zenoh itself keep th
 
 from __future__ import annotations
 
+import functools
 import itertools
 import threading
 import time
@@ -92,8 +93,10 @@ class Bus(Protocol):
     def closed(self) -> bool: ...
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def key_matches(expr: str, key: str) -> bool:
-    """Whether the concrete `key` belongs to the key expression `expr` (`*`: one chunk, `**`: any number)."""
+    """Whether the concrete `key` belongs to the key expression `expr` (`*`: one chunk, `**`: any number).
+    Cached: every put is matched against every subscription on the network, and a run has few distinct keys."""
     return _match(expr.split("/"), key.split("/"))
 
 
