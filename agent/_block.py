@@ -34,6 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent._links import LinkLatency
+from agent._rejoin import Rejoin
+from agent._reports import Reports
+from agent._step import NonFiniteStateError, Step
 from swarm.laws import Law, Neighbourhood
 from swarm.scenario import Scenario, initial_state
 from swarm.ticks import steps_floor
@@ -55,49 +58,12 @@ from topology import (
     relative_poses,
 )
 
-__all__ = ["BlockController", "NonFiniteStateError", "Step"]
+__all__ = ["BlockController"]
 
 _LATENCY_SAMPLES = 4000
 # Up to this many edges (a single agent's in-links, a small block's) freshness is judged over Python scalars:
 # numpy's set-up per call costs more than the arithmetic there.
 _FEW_EDGES = 8
-
-
-@dataclass(frozen=True, eq=False)
-class Step:
-    """What a block computed at a tick, for the agents it was given (row i: agents[i])."""
-
-    xi: np.ndarray  # (K, n) the left velocity to apply over [tick, tick + 1)
-    h: np.ndarray | None  # (K, d, d) exp(dt ξ), as the law took it (when asked for)
-    used: np.ndarray  # (E, 2) the edges (j, k) whose state went into k's command, by k then j
-
-
-class NonFiniteStateError(ArithmeticError):
-    """A law step gave an agent a non-finite (NaN, ±inf) command or auxiliary state: its state has overflowed
-    (gains beyond the step bound, run anyway by gains.allow_unstable, or a non-finite input). The step is not
-    taken; `tick`, `agent` and `variable` say where, the message in one line."""
-
-    def __init__(self, tick: int, agent: int, variable: str, n_agents: int) -> None:
-        others = f" (and {n_agents - 1} other agent{'s' if n_agents > 2 else ''} of the block)" if n_agents > 1 else ""
-        super().__init__(f"tick {tick}: agent {agent}: {variable} not finite{others}")
-        self.tick, self.agent, self.variable = tick, agent, variable
-
-    @classmethod
-    def check(cls, tick: int, agents: np.ndarray, xi: np.ndarray, aux: np.ndarray, law: Law) -> None:
-        """Raise for the first of `agents` whose row of `xi` or `aux` is not finite; nothing when all are."""
-        if np.isfinite(xi).all() and np.isfinite(aux).all():
-            return
-        bad_aux, bad_xi = ~np.isfinite(aux), ~np.isfinite(xi)
-        rows = np.flatnonzero(bad_aux.any(axis=-1) | bad_xi.any(axis=-1))
-        i = int(rows[0])
-        parts = []
-        if bad_aux[i].any():
-            parts.append("auxiliary state (" + ", ".join(
-                f"{law.aux_labels[c]} = {aux[i, c]}" for c in np.flatnonzero(bad_aux[i]).tolist()) + ")")
-        if bad_xi[i].any():
-            parts.append("command ξ (" + ", ".join(
-                f"ξ{c} = {xi[i, c]}" for c in np.flatnonzero(bad_xi[i]).tolist()) + ")")
-        raise cls(tick, int(agents[i]), " and ".join(parts), len(rows))
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +79,7 @@ class _Edges:
         return _Edges(self.source, self.edges[keep], self.link[keep], self.local[keep])
 
 
-class BlockController:
+class BlockController(Reports, Rejoin):
     """Agents `ids` (a range) of scenario `sc`; `clock` lockstep or realtime (module docstring)."""
 
     def __init__(self, sc: Scenario, ids: range, *, clock: str = "lockstep", law: Law | None = None,
@@ -266,14 +232,6 @@ class BlockController:
         # distinct rows: a plain indexed add (np.add.at, for repeated rows, costs ~60 µs a call at any size)
         got[0][rows] += n
         got[1][rows] = True
-
-    def counters_of(self, k: int) -> dict[str, int]:
-        """Agent k's counters (the ones `count` added and the block's own per-agent ones)."""
-        out = dict(self.agent_counters[k])
-        for name, (counts, counted) in self._bulk.items():
-            if counted[k - self.lo]:
-                out[name] = out.get(name, 0) + int(counts[k - self.lo])
-        return out
 
     def states_for(self, tick: int, agents: np.ndarray, g_k: np.ndarray, *, stamp_ns: int = 0) -> StateRows:
         """The states `agents` send at `tick` from their poses `g_k`; seq is the tick (the shell numbers what it
@@ -741,104 +699,3 @@ class BlockController:
         self._p_used = self._used.copy()
         self.perfect = False
         self.counters["switched to per-link channel models"] += 1
-
-    # -- rejoin ---------------------------------------------------------------------------------------
-    def adopt(self, k: int, g_k: np.ndarray | None, *, now_ns: int, now_s: float,
-              sensed: SensedEdges | None = None) -> str:
-        """Rejoin rule for agent k at pose g_k: take the first in-neighbour state held, expressed in k's own frame
-        (T(λ_jk) aux_j, the consensus's own transform), so k starts from what the swarm agrees on instead of a
-        stale or initial value; with none, the scenario's initialisation at k's current pose. Returns how.
-        Relative sensing: the first held in-neighbour that k senses, by its sensed λ̃_jk; with none, the
-        initialisation at the identity (k's own frame: it knows no other)."""
-        G = self.group
-        if self.relative:
-            return self._adopt_sensed(k, now_ns=now_ns, now_s=now_s, sensed=sensed)
-        if not self.perfect and self.clock == "realtime":
-            self._release(now_ns, now_s)
-        held = []
-        for j in self.in_neighbours[k]:
-            if not self.perfect and self.clock == "realtime":
-                got = self._latest_link.get((j, k))
-                if got is not None:
-                    held.append((j, got[0][0], got[0][1]))
-            elif self._tick_j[j] >= 0:
-                held.append((j, self._g[j], self._aux_j[j]))
-        # only the evolving columns are rebuilt: the constants k's state carries (a formation's offset h_k, a
-        # splay's phase offset) are its own, whatever the neighbour's are
-        s, own = self.law.state_dim, self.aux[k].copy()
-        if held:
-            j, g_j, aux_j = held[0]
-            lam, _ = relative_poses(G, g_k[None], [0], np.asarray(g_j)[None], [0])
-            nb = Neighbourhood(1, np.zeros(1, dtype=np.intp), lam, np.asarray(aux_j)[None])
-            self.aux[k] = self.law.consensus(np.zeros((1, self.law.aux_dim)), nb)[0]
-            self.aux[k][s:] = own[s:]
-            return f"adopted agent {j}'s auxiliary state"
-        # the law initialises whole swarms (a formation checks it has a pose per offset): every agent at g_k, row k
-        g_all = np.broadcast_to(np.asarray(g_k, dtype=float), (self.n, *np.shape(g_k)))
-        self.aux[k] = self.law.init_aux(g_all, self.scenario.rng("aux"))[k]
-        self.aux[k][s:] = own[s:]
-        return "no neighbour heard: initialised at its current pose"
-
-    def _adopt_sensed(self, k: int, *, now_ns: int, now_s: float, sensed: SensedEdges | None) -> str:
-        held = []
-        if not self.perfect and self.clock == "realtime":
-            self._release(now_ns, now_s)
-        for j in self.in_neighbours[k]:
-            if not self.perfect and self.clock == "realtime":
-                got = self._latest_link.get((j, k))
-                if got is not None:
-                    held.append((j, got[0][1]))
-            elif self._tick_j[j] >= 0:
-                held.append((j, self._aux_j[j]))
-        # only the evolving columns are rebuilt: the constants k's state carries (a formation's offset) are its own
-        s, own = self.law.state_dim, self.aux[k].copy()
-        if held and sensed is not None:
-            found, lam = self._sensed_lam(sensed, [j for j, _ in held], [k] * len(held))
-            if found.any():
-                i = int(np.flatnonzero(found)[0])
-                j, aux_j = held[i]
-                nb = Neighbourhood(1, np.zeros(1, dtype=np.intp), lam[:1], np.asarray(aux_j)[None])
-                self.aux[k] = self.law.consensus(np.zeros((1, self.law.aux_dim)), nb)[0]
-                self.aux[k][s:] = own[s:]
-                return f"adopted agent {j}'s auxiliary state (sensed)"
-        # the law initialises whole swarms: every agent at the identity, row k
-        self.aux[k] = self.law.init_aux(self.group.identity((self.n,)), self.scenario.rng("aux"))[k]
-        self.aux[k][s:] = own[s:]
-        return "no sensed neighbour heard: initialised in its own frame"
-
-    # -- reports --------------------------------------------------------------------------------------
-    def link_channel_counts(self, j: int, k: int) -> dict[str, int]:
-        """What the channel did to link j ⇝ k's messages, by outcome (both paths' counts added up)."""
-        self._flush_used()
-        e = self._link_at(j, k)
-        used = self._used[e] if self._p_used is None else self._p_used[e]
-        counts: Counter = Counter()
-        if self.clock == "lockstep":
-            arrived = int(self._p_full_ticks[k] + self._p_arrived[e]) + self._everyone_full
-            if arrived:
-                not_sensed = int(self._not_sensed[e])
-                delivered = int(used) + not_sensed
-                counts["arrived"] += arrived
-                counts["delivered"] += delivered
-                counts["used"] += int(used)
-                counts["not used: not sensed"] += not_sensed
-                if arrived > delivered:
-                    counts["dropped: link down"] += arrived - delivered
-        elif self._p_out_of_order[j] and not self.mine[j]:
-            counts["dropped: out of order"] += int(self._p_out_of_order[j])
-        link = self.in_links.get((j, k))
-        if link is not None:
-            counts.update(link.counts)
-        return {why: int(c) for why, c in counts.items() if c}
-
-    def agent_report(self, k: int) -> dict:
-        """Agent k's counters and its in-links' (what `summary.json` lists per link)."""
-        self._flush_used()
-        links = {}
-        for j in self.in_neighbours[k]:
-            e = self._link_at(j, k)
-            links[str(j)] = {"received": int(self._received[j]) + self._everyone_ticks, "used": int(self._used[e]),
-                             "zenoh_dropped": int(self._zenoh_dropped[j]), "channel": self.link_channel_counts(j, k)}
-            if self.relative:
-                links[str(j)]["sensed"] = int(self._sensed[e])
-        return {"counters": self.counters_of(k), "links": links}

@@ -25,8 +25,9 @@ import time
 import msgspec
 import numpy as np
 
-from agent._block import BlockController, NonFiniteStateError, Step
+from agent._block import BlockController
 from agent._links import LinkReporter
+from agent._step import NonFiniteStateError, Step
 from swarm.bus import Bus
 from swarm.node import Node, Outbox, wall_ns
 from swarm.scenario import Scenario

@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from swarm import _metrics as M
+from swarm._convergence import BoundedSeries
 from swarm._lie import LieGroup, Rn
-from swarm._metrics import BoundedSeries
 
 __all__ = ["diameter_bounded", "e_lic_bounded", "e_ric_bounded", "formation_error_bounded"]
 

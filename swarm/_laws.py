@@ -31,7 +31,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from swarm._lie import SE2, SE3, LieGroup, cross, rotate, rotate_t
+from swarm._lie import LieGroup, cross, rotate, rotate_t
+from swarm._lie_se2 import SE2
+from swarm._lie_se3 import SE3
 
 __all__ = [
     "PAPER_LAWS",

@@ -1,4 +1,7 @@
-"""Matrix Lie groups SO(3), SE(2), SE(3) and R^n with explicit closed forms (docs/math.md#closed-forms).
+"""Matrix Lie groups with explicit closed forms (docs/math.md#closed-forms): the `LieGroup` base class, R^n, and
+the helpers the closed forms of SO(3) (`swarm._lie_so3`), SE(2) (`swarm._lie_se2`) and SE(3) (`swarm._lie_se3`)
+are written with: skew matrices, component-major arithmetic, small batches, rotations, relative poses and the
+SO(3) coefficients.
 
 Every function is batched over leading axes. Poses are homogeneous matrices ``(..., d, d)``, algebra
 elements are vectors ``(..., n)`` with the linear part first on SE(n): ``ξ = (v, ω)``.
@@ -11,14 +14,12 @@ identity ``x1·<x2, x3> + [x1, x2]·x3 = 0``.
 from __future__ import annotations
 
 import math
-from functools import partial
 from itertools import chain
 from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["GROUPS", "SE2", "SE3", "SO3", "LieGroup", "Rn", "batch_shape", "entries", "get_group", "pose_buffer",
-           "sum_products"]
+__all__ = ["LieGroup", "Rn", "batch_shape", "entries", "pose_buffer", "sum_products"]
 
 # Below this angle the closed forms lose digits to cancellation; the Taylor series take over.
 _SMALL = 1e-4
@@ -263,6 +264,15 @@ def _relative_at(s: int, g_world: np.ndarray, k, j) -> np.ndarray:
     return _relative_entries(np.take(e, k, axis=1), np.take(e, j, axis=1), s)
 
 
+def _rigid_inverse(e, s: int) -> tuple:
+    """Entries of g⁻¹ = [[Rᵀ, −Rᵀ r], [0, 1]] from entries of an (s+1, s+1) homogeneous pose."""
+    d = s + 1
+    r = [e[i * d + s] for i in range(s)]
+    t = _rot_mtv(e, r, d) if s == 3 else _rot2_mtv(e, r, d)
+    rows = [(*(e[j * d + i] for j in range(s)), -t[i]) for i in range(s)]
+    return (*(x for row in rows for x in row), *([0.0] * s), 1.0)
+
+
 def _so3_coeffs(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A = sin θ/θ, B = (1 − cos θ)/θ², C = (θ − sin θ)/θ³ with Taylor branches near 0."""
     small = theta < _SMALL
@@ -305,46 +315,6 @@ def _rodrigues(w, theta2, a, b) -> tuple[tuple, tuple, tuple]:
     return ((diag + bw0 * w0, s01 - aw2, s02 + aw1),
             (s01 + aw2, diag + bw1 * w1, s12 - aw0),
             (s02 - aw1, s12 + aw0, diag + (b * w2) * w2))
-
-
-def _so3_exp_of(coeffs, w) -> tuple:
-    theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    a, b, _ = coeffs(theta2)
-    r0, r1, r2 = _rodrigues(w, theta2, a, b)
-    return (*r0, *r1, *r2)
-
-
-_SO3_EXP = (partial(_so3_exp_of, _so3_coeffs_float), partial(_so3_exp_of, _so3_coeffs_of_square))
-
-
-def _so3_exp(w: np.ndarray) -> np.ndarray:
-    return _apply(_SO3_EXP, (3, 3), w, 1, pose=True)
-
-
-def _so3_log(Q: np.ndarray) -> np.ndarray:
-    Q = np.asarray(Q, dtype=float)
-    s = 0.5 * _unskew(Q - np.swapaxes(Q, -1, -2))
-    c = 0.5 * (np.trace(Q, axis1=-2, axis2=-1) - 1.0)
-    sn = np.linalg.norm(s, axis=-1)
-    theta = np.arctan2(sn, c)
-    tiny = sn < _SMALL
-    near_zero = tiny & (c > 0.0)
-    # θ/sin θ: the series near 0, where sin θ has no digits left to divide by.
-    scale = np.where(near_zero, 1.0 + theta * theta / 6.0, theta / np.where(tiny, 1.0, sn))
-    w = scale[..., None] * s
-    # Near π, s = sin θ û carries no direction; sym(Q) − cos θ I = (1 − cos θ) ûûᵀ does.
-    near_pi = tiny & (c <= 0.0)
-    if np.any(near_pi):
-        Qp = Q[near_pi]
-        sp = s[near_pi]
-        tp = theta[near_pi]
-        m = 0.5 * (Qp + np.swapaxes(Qp, -1, -2)) - c[near_pi][:, None, None] * np.eye(3)
-        col = np.argmax(np.diagonal(m, axis1=-2, axis2=-1), axis=-1)
-        axis = np.take_along_axis(m, col[:, None, None], axis=-1)[..., 0]
-        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-        sign = np.where(np.einsum("...i,...i->...", axis, sp) < 0.0, -1.0, 1.0)
-        w[near_pi] = (sign * tp)[:, None] * axis
-    return w
 
 
 _EYES: dict[int, np.ndarray] = {}
@@ -506,429 +476,6 @@ class LieGroup:
         raise NotImplementedError
 
 
-def _project_rotation(R: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(R)
-    det = np.linalg.det(U @ Vt)
-    U[..., :, -1] *= np.where(det < 0.0, -1.0, 1.0)[..., None]
-    return U @ Vt
-
-
-def _haar_rotations(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    # A normalised Gaussian quaternion is uniform on S³, hence Haar on SO(3).
-    q = rng.standard_normal((*shape, 4))
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-class SO3(LieGroup):
-    """Attitudes. Algebra: ω ∈ R³ with hat(ω) = [ω]×; Ad_Q = Q; <x, y> = −x × y."""
-
-    name = "SO3"
-    matrix_dim = 3
-    dim = 3
-    space_dim = 3
-    compact = True
-
-    @classmethod
-    def hat(cls, x):
-        return _skew(x)
-
-    @classmethod
-    def vee(cls, X):
-        return _unskew(np.asarray(X, dtype=float))
-
-    @classmethod
-    def exp(cls, x):
-        return _so3_exp(x)
-
-    @classmethod
-    def log(cls, g):
-        return _so3_log(g)
-
-    @classmethod
-    def inverse(cls, g):
-        return np.swapaxes(np.asarray(g, dtype=float), -1, -2)
-
-    @classmethod
-    def Ad(cls, g):
-        return np.asarray(g, dtype=float).copy()
-
-    @classmethod
-    def ad(cls, x):
-        return _skew(x)
-
-    @classmethod
-    def bracket(cls, x, y):
-        return cross(x, y)
-
-    @classmethod
-    def coad(cls, x, y):
-        # −x × y is y × x exactly: a product and its negated difference round the same
-        return cross(y, x)
-
-    @classmethod
-    def Ad_apply(cls, g, x):
-        return _apply(_rot3_mv, (3,), g, 2, x, 1)
-
-    @classmethod
-    def Ad_inv_apply(cls, g, x):
-        return _apply(_rot3_mtv, (3,), g, 2, x, 1)
-
-    @classmethod
-    def rotation(cls, g):
-        return np.asarray(g)
-
-    @classmethod
-    def translation(cls, g):
-        return np.zeros((*np.shape(g)[:-2], 3))
-
-    @classmethod
-    def from_parts(cls, R, p=None):
-        return np.asarray(R, dtype=float).copy()
-
-    @classmethod
-    def project(cls, g):
-        return _project_rotation(np.asarray(g, dtype=float))
-
-    @classmethod
-    def random(cls, rng, shape=(), *, position_scale=3.0):
-        return _haar_rotations(rng, shape)
-
-
-_J = np.array([[0.0, -1.0], [1.0, 0.0]])
-
-
-def _rot2(theta: np.ndarray) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
-def _se2_V_coeffs(w: np.ndarray, sin_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """V(ω) = a I + b J with a = sin ω/ω, b = (1 − cos ω)/ω. `sin_w`: sin ω when the caller has it already."""
-    small = np.abs(w) < _SMALL
-    t = np.where(small, 1.0, w)
-    w2 = w * w
-    # Where not small t = ω, so sin ω / t is sin t / t; the small entries are discarded by the where.
-    a = np.where(small, 1.0 - w2 / 6.0 + w2 * w2 / 120.0, (np.sin(t) if sin_w is None else sin_w) / t)
-    b = np.where(small, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / t)
-    return a, b
-
-
-def _se2_V_coeffs_float(w: float, sin_w: float) -> tuple[float, float]:
-    """_se2_V_coeffs of one angle, in Python floats."""
-    if abs(w) < _SMALL:
-        w2 = w * w
-        return 1.0 - w2 / 6.0 + w2 * w2 / 120.0, w / 2.0 - w * w2 / 24.0 + w * w2 * w2 / 720.0
-    return sin_w / w, 2.0 * math.sin(0.5 * w) ** 2 / w
-
-
-def _se2_exp_of(cos, sin, coeffs, x) -> tuple:
-    v1, v2, w = x[0], x[1], x[2]
-    c, s = cos(w), sin(w)
-    a, b = coeffs(w, s)
-    return (c, -s, a * v1 - b * v2, s, c, b * v1 + a * v2, 0.0, 0.0, 1.0)
-
-
-_SE2_EXP = (partial(_se2_exp_of, math.cos, math.sin, _se2_V_coeffs_float),
-            partial(_se2_exp_of, np.cos, np.sin, _se2_V_coeffs))
-
-
-def _se2_Ad(e, x) -> tuple:
-    # Ad_g (v, ω) = (R v − ω J r, ω), summed in the order of the matrix product with Ad(g)
-    v1, v2, w = x[0], x[1], x[2]
-    return (e[0] * v1 + e[1] * v2 + e[5] * w, e[3] * v1 + e[4] * v2 - e[2] * w, w)
-
-
-def _se2_Ad_inv(e, x) -> tuple:
-    # Ad_g⁻¹ (v, ω) = (Rᵀ (v + ω J r), ω), without forming g⁻¹
-    w = x[2]
-    u1, u2 = x[0] - w * e[5], x[1] + w * e[2]
-    return (e[0] * u1 + e[3] * u2, e[1] * u1 + e[4] * u2, w)
-
-
-def _se2_bracket(x, y) -> tuple:
-    return (-x[2] * y[1] + x[1] * y[2], x[2] * y[0] - x[0] * y[2], 0.0)
-
-
-def _se2_coad(x, y) -> tuple:
-    return (x[2] * y[1], -x[2] * y[0], x[1] * y[0] - x[0] * y[1])
-
-
-def _rigid_inverse(e, s: int) -> tuple:
-    """Entries of g⁻¹ = [[Rᵀ, −Rᵀ r], [0, 1]] from entries of an (s+1, s+1) homogeneous pose."""
-    d = s + 1
-    r = [e[i * d + s] for i in range(s)]
-    t = _rot_mtv(e, r, d) if s == 3 else _rot2_mtv(e, r, d)
-    rows = [(*(e[j * d + i] for j in range(s)), -t[i]) for i in range(s)]
-    return (*(x for row in rows for x in row), *([0.0] * s), 1.0)
-
-
-def _se2_inverse(e) -> tuple:
-    return _rigid_inverse(e, 2)
-
-
-def _se3_inverse(e) -> tuple:
-    return _rigid_inverse(e, 3)
-
-
-class SE2(LieGroup):
-    """Planar vehicles. Pose [[R_θ, r], [0, 1]]; algebra ξ = (v1, v2, ω)."""
-
-    name = "SE2"
-    matrix_dim = 3
-    dim = 3
-    space_dim = 2
-
-    @classmethod
-    def hat(cls, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros((*x.shape[:-1], 3, 3))
-        out[..., 0, 1] = -x[..., 2]
-        out[..., 1, 0] = x[..., 2]
-        out[..., 0, 2] = x[..., 0]
-        out[..., 1, 2] = x[..., 1]
-        return out
-
-    @classmethod
-    def vee(cls, X):
-        X = np.asarray(X, dtype=float)
-        return np.stack([X[..., 0, 2], X[..., 1, 2], X[..., 1, 0]], axis=-1)
-
-    @classmethod
-    def exp(cls, x):
-        return _apply(_SE2_EXP, (3, 3), x, 1, pose=True)
-
-    @classmethod
-    def log(cls, g):
-        g = np.asarray(g, dtype=float)
-        theta = np.arctan2(g[..., 1, 0], g[..., 0, 0])  # in [−π, π]: atan2(−0, −1) = −π
-        theta = np.where(theta == -np.pi, np.pi, theta)  # wrap to (−π, π] (docs/math.md#closed-forms)
-        a, b = _se2_V_coeffs(theta)
-        r = g[..., :2, 2]
-        det = a * a + b * b
-        v = np.stack([(a * r[..., 0] + b * r[..., 1]) / det, (-b * r[..., 0] + a * r[..., 1]) / det], axis=-1)
-        return np.concatenate([v, theta[..., None]], axis=-1)
-
-    @classmethod
-    def inverse(cls, g):
-        return _apply(_se2_inverse, (3, 3), g, 2, pose=True)
-
-    @classmethod
-    def relative(cls, g_world_k, g_world_j):
-        return _relative(2, g_world_k, g_world_j)
-
-    @classmethod
-    def relative_at(cls, g_world, k, j):
-        return _relative_at(2, g_world, k, j)
-
-    @classmethod
-    def Ad_apply(cls, g, x):
-        return _apply(_se2_Ad, (3,), g, 2, x, 1)
-
-    @classmethod
-    def Ad_inv_apply(cls, g, x):
-        return _apply(_se2_Ad_inv, (3,), g, 2, x, 1)
-
-    @classmethod
-    def bracket(cls, x, y):
-        return _apply(_se2_bracket, (3,), x, 1, y, 1)
-
-    @classmethod
-    def coad(cls, x, y):
-        return _apply(_se2_coad, (3,), x, 1, y, 1)
-
-    @classmethod
-    def Ad(cls, g):
-        g = np.asarray(g, dtype=float)
-        out = np.zeros((*g.shape[:-2], 3, 3))
-        out[..., :2, :2] = g[..., :2, :2]
-        out[..., 0, 2] = g[..., 1, 2]
-        out[..., 1, 2] = -g[..., 0, 2]
-        out[..., 2, 2] = 1.0
-        return out
-
-    @classmethod
-    def ad(cls, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros((*x.shape[:-1], 3, 3))
-        out[..., 0, 1] = -x[..., 2]
-        out[..., 1, 0] = x[..., 2]
-        out[..., 0, 2] = x[..., 1]
-        out[..., 1, 2] = -x[..., 0]
-        return out
-
-    @classmethod
-    def project(cls, g):
-        g = np.asarray(g, dtype=float)
-        return _as_homogeneous(_rot2(np.arctan2(g[..., 1, 0], g[..., 0, 0])), g[..., :2, 2])
-
-    @classmethod
-    def random(cls, rng, shape=(), *, position_scale=3.0):
-        theta = rng.uniform(-np.pi, np.pi, shape)
-        r = rng.uniform(-position_scale, position_scale, (*shape, 2))
-        return _as_homogeneous(_rot2(theta), r)
-
-    @classmethod
-    def heading(cls, g):
-        g = np.asarray(g)
-        return np.arctan2(g[..., 1, 0], g[..., 0, 0])
-
-
-def _se3_exp_of(coeffs, x) -> tuple:
-    v, w = x[0:3], x[3:6]
-    theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    a, b, c = coeffs(theta2)
-    r0, r1, r2 = _rodrigues(w, theta2, a, b)
-    # V v = v + b K v + c K² v with K v = ω × v: two cross products instead of building V.
-    wv = _cross(w, v)
-    wwv = _cross(w, wv)
-    t0, t1, t2 = (v[0] + b * wv[0] + c * wwv[0], v[1] + b * wv[1] + c * wwv[1], v[2] + b * wv[2] + c * wwv[2])
-    return (*r0, t0, *r1, t1, *r2, t2, 0.0, 0.0, 0.0, 1.0)
-
-
-_SE3_EXP = (partial(_se3_exp_of, _so3_coeffs_float), partial(_se3_exp_of, _so3_coeffs_of_square))
-
-
-def _se3_bracket(a, b) -> tuple:
-    v1, w1, v2, w2 = a[0:3], a[3:6], b[0:3], b[3:6]
-    p, q = _cross(w1, v2), _cross(w2, v1)
-    return (p[0] - q[0], p[1] - q[1], p[2] - q[2], *_cross(w1, w2))
-
-
-def _se3_coad(a, b) -> tuple:
-    v, w, v2, w2 = a[0:3], a[3:6], b[0:3], b[3:6]
-    p, q = _cross(v, v2), _cross(w, w2)
-    # −(ω × v2) is v2 × ω exactly: a product and its negated difference round the same.
-    return (*_cross(v2, w), -p[0] - q[0], -p[1] - q[1], -p[2] - q[2])
-
-
-def _se3_Ad(e, c) -> tuple:
-    w = c[3:6]
-    Qw = _rot_mv(e, w, 4)
-    Qv = _rot_mv(e, c[0:3], 4)
-    rQw = _cross((e[3], e[7], e[11]), Qw)
-    return (Qv[0] + rQw[0], Qv[1] + rQw[1], Qv[2] + rQw[2], *Qw)
-
-
-def _se3_Ad_inv(e, c) -> tuple:
-    # Ad_g⁻¹ (v, ω) = (Qᵀ (v − r × ω), Qᵀ ω), without forming g⁻¹.
-    w = c[3:6]
-    rw = _cross((e[3], e[7], e[11]), w)
-    u = (c[0] - rw[0], c[1] - rw[1], c[2] - rw[2])
-    return (*_rot_mtv(e, u, 4), *_rot_mtv(e, w, 4))
-
-
-class SE3(LieGroup):
-    """Rigid bodies. Pose [[Q, r], [0, 1]]; algebra ξ = (v, ω) ∈ R⁶."""
-
-    name = "SE3"
-    matrix_dim = 4
-    dim = 6
-    space_dim = 3
-
-    @classmethod
-    def hat(cls, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros((*x.shape[:-1], 4, 4))
-        out[..., :3, :3] = _skew(x[..., 3:])
-        out[..., :3, 3] = x[..., :3]
-        return out
-
-    @classmethod
-    def vee(cls, X):
-        X = np.asarray(X, dtype=float)
-        return np.concatenate([X[..., :3, 3], _unskew(X[..., :3, :3])], axis=-1)
-
-    @classmethod
-    def exp(cls, x):
-        return _apply(_SE3_EXP, (4, 4), x, 1, pose=True)
-
-    @classmethod
-    def log(cls, g):
-        g = np.asarray(g, dtype=float)
-        w = _so3_log(g[..., :3, :3])
-        theta = np.linalg.norm(w, axis=-1)
-        small = theta < 1e-3
-        t = np.where(small, 1.0, theta)
-        dcoef = np.where(
-            small,
-            1.0 / 12.0 + theta * theta / 720.0,
-            # 1 − cos t = 2 sin²(t/2): the direct difference loses ~eps/t² and gave 1e-10 errors near 1e-3.
-            (1.0 - t * np.sin(t) / (4.0 * np.sin(0.5 * t) ** 2)) / (t * t),
-        )
-        k = _skew(w)
-        Vinv = _eye(3) - 0.5 * k + dcoef[..., None, None] * (k @ k)
-        v = np.einsum("...ij,...j->...i", Vinv, g[..., :3, 3])
-        return np.concatenate([v, w], axis=-1)
-
-    @classmethod
-    def inverse(cls, g):
-        return _apply(_se3_inverse, (4, 4), g, 2, pose=True)
-
-    @classmethod
-    def relative(cls, g_world_k, g_world_j):
-        return _relative(3, g_world_k, g_world_j)
-
-    @classmethod
-    def relative_at(cls, g_world, k, j):
-        return _relative_at(3, g_world, k, j)
-
-    @classmethod
-    def Ad(cls, g):
-        g = np.asarray(g, dtype=float)
-        Q = g[..., :3, :3]
-        out = np.zeros((*g.shape[:-2], 6, 6))
-        out[..., :3, :3] = Q
-        out[..., 3:, 3:] = Q
-        out[..., :3, 3:] = _skew(g[..., :3, 3]) @ Q
-        return out
-
-    @classmethod
-    def ad(cls, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros((*x.shape[:-1], 6, 6))
-        kw = _skew(x[..., 3:])
-        out[..., :3, :3] = kw
-        out[..., 3:, 3:] = kw
-        out[..., :3, 3:] = _skew(x[..., :3])
-        return out
-
-    @classmethod
-    def bracket(cls, x, y):
-        return _apply(_se3_bracket, (6,), x, 1, y, 1)
-
-    @classmethod
-    def coad(cls, x, y):
-        return _apply(_se3_coad, (6,), x, 1, y, 1)
-
-    @classmethod
-    def Ad_apply(cls, g, x):
-        return _apply(_se3_Ad, (6,), g, 2, x, 1)
-
-    @classmethod
-    def Ad_inv_apply(cls, g, x):
-        return _apply(_se3_Ad_inv, (6,), g, 2, x, 1)
-
-    @classmethod
-    def project(cls, g):
-        g = np.asarray(g, dtype=float)
-        return _as_homogeneous(_project_rotation(g[..., :3, :3]), g[..., :3, 3])
-
-    @classmethod
-    def random(cls, rng, shape=(), *, position_scale=3.0):
-        R = _haar_rotations(rng, shape)
-        r = rng.uniform(-position_scale, position_scale, (*shape, 3))
-        return _as_homogeneous(R, r)
-
-
 class Rn(LieGroup):
     """The abelian group (R^n, +) as [[I, x], [0, 1]]: every law degenerates to plain consensus."""
 
@@ -1003,16 +550,3 @@ class Rn(LieGroup):
     @classmethod
     def random(cls, rng, shape=(), *, position_scale=3.0):
         return cls.exp(rng.uniform(-position_scale, position_scale, (*shape, cls.dim)))
-
-
-GROUPS: dict[str, type[LieGroup]] = {"SO3": SO3, "SE2": SE2, "SE3": SE3, "R2": Rn.of(2), "R3": Rn.of(3)}
-
-
-def get_group(name: str) -> type[LieGroup]:
-    """The group class for a scenario's `group` field: SO3, SE2, SE3 or Rn (e.g. R2)."""
-    if name in GROUPS:
-        return GROUPS[name]
-    if name.startswith("R") and name[1:].isdigit():
-        GROUPS[name] = Rn.of(int(name[1:]))
-        return GROUPS[name]
-    raise ValueError(f"unknown group {name!r}; expected one of SO3, SE2, SE3, Rn (e.g. R2)")

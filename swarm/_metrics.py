@@ -1,4 +1,7 @@
-"""Coordination metrics of a recorded run (docs/math.md#metrics), pure numpy.
+"""Coordination metrics of a recorded run (docs/math.md#metrics), pure numpy: the diameters, the velocities,
+the coordination errors (E_RIC, E_LIC, E_TC, D_LIC, D_RIC) and the prescribed-pattern errors; the metrics of the
+auxiliary variables are in `swarm._aux_metrics`, the limit motion in `swarm._limit_motion` and the convergence
+figures in `swarm._convergence`.
 
 Shapes: poses ``g`` are ``(..., N, d, d)`` and algebra vectors ``(..., N, n)`` (left-invariant ξ^l unless
 the name says otherwise); the leading axes (usually one time axis T) are kept and every reduction is over
@@ -13,51 +16,30 @@ on the values centred on their mean, pairs are ruled out by the triangle inequal
 those that could still beat the largest value found are evaluated (`_pruned_max`: O(N) when the extremes are few,
 every pair at worst; docs/math.md#metrics). ``pairs`` (a ``(P, 2)`` integer array of ``(k, j)``, e.g. the graph's
 edges) evaluates only those.
-
-`t_eps`, `rate` and `convergence_table` also read a `BoundedSeries`: bounds at every sample and the exact value
-only where the bounds leave a threshold undecided (the builders, over the same exact functions, are in
-`swarm._bounds`).
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 
-from swarm._lie import SE2, SE3, LieGroup, Rn
+from swarm._lie import LieGroup, Rn
+from swarm._lie_se2 import SE2
+from swarm._lie_se3 import SE3
 
 __all__ = [
-    "BoundedSeries",
-    "CircleFit",
-    "ConvergenceRow",
-    "HelixFit",
-    "abg_disagreement",
-    "abg_inertial",
-    "convergence_table",
     "d_lic",
     "d_ric",
     "e_lic",
     "e_ric",
     "e_tc",
-    "eta_disagreement_left",
-    "eta_disagreement_right",
-    "format_table",
     "formation_error",
-    "lyapunov_vk",
-    "monotone_certificate",
     "phase_order",
     "phase_pattern_error",
-    "rate",
     "reconstruct_xi",
-    "se2_circle_centres",
-    "se3_helix",
-    "se3_helix_from_velocity",
     "steering_centres",
-    "t_eps",
     "weighted_norm",
     "xi_right",
 ]
@@ -67,9 +49,6 @@ _DEFAULT_CHUNK_MB = 64.0
 ALL_PAIRS_MAX_N = 64
 _PRUNE_BLOCK = 64  # agents k evaluated against their candidate partners at once
 _PRUNE_SLACK = 1e-9  # relative: a pair is ruled out only when its bound is below the best value by more than this
-_J = np.array([[0.0, -1.0], [1.0, 0.0]])
-# Below this |ω| a circle centre / screw axis is at infinity: report NaN rather than a huge number.
-_OMEGA_MIN = 1e-12
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -506,214 +485,6 @@ def d_ric(
 
 
 # ---------------------------------------------------------------------------------------------------
-# Auxiliary variables (docs/math.md#metrics)
-
-
-def eta_disagreement_right(
-    G: type[LieGroup],
-    g: np.ndarray,
-    eta_l: np.ndarray,
-    *,
-    invariant: bool = False,
-    length_scale_m: float = 1.0,
-    rms: bool = False,
-    pairs=None,
-    chunk_mb: float = _DEFAULT_CHUNK_MB,
-) -> np.ndarray:
-    """E_η^r = max_{k,j} ‖Ad_{g_k}η_k − Ad_{g_j}η_j‖_W (Thm 1, §5).
-
-    ``invariant=True``: the left-invariant version max ‖η_k − Ad_{λ_jk}η_j‖_W, which does not depend on the
-    inertial frame (it is `e_lic` applied to η).
-    """
-    opts = {"length_scale_m": length_scale_m, "rms": rms, "pairs": pairs, "chunk_mb": chunk_mb}
-    if invariant:
-        return e_lic(G, g, eta_l, **opts)
-    return _diam(xi_right(G, g, eta_l), G, **opts)
-
-
-def eta_disagreement_left(
-    eta_l: np.ndarray,
-    *,
-    G: type[LieGroup] | None = None,
-    length_scale_m: float = 1.0,
-    rms: bool = False,
-    pairs=None,
-    chunk_mb: float = _DEFAULT_CHUNK_MB,
-) -> np.ndarray:
-    """E_η^l = diam{η^l_k} (Thm 2); weighted on SE(n) when G is given."""
-    return _diam(eta_l, G, length_scale_m=length_scale_m, rms=rms, pairs=pairs, chunk_mb=chunk_mb)
-
-
-def abg_inertial(G: type[LieGroup], g: np.ndarray, aux: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inertial (α^r, β^r, γ^r) of the αβγ laws from body-frame aux columns.
-
-    SE(3): aux = (α(3), β(3), γ(3)); α^r = Qα, β^r = r + Qβ, γ^r = Qγ.
-    SE(2): aux = (α(1), β(2), γ(2)); α^r = α (shape (..., 1)), β^r = r + Rβ, γ^r = Rγ.
-    """
-    g = np.asarray(g, dtype=float)
-    aux = np.asarray(aux, dtype=float)
-    if issubclass(G, SE3):
-        widths = (3, 3, 3)
-    elif issubclass(G, SE2):
-        widths = (1, 2, 2)
-    else:
-        raise ValueError(f"αβγ variables are defined on SE2 and SE3, not {G.name}")
-    if aux.shape[-1] != sum(widths):
-        raise ValueError(f"{G.name} αβγ aux needs {sum(widths)} columns, got {aux.shape[-1]}")
-    a, b, c = np.split(aux, np.cumsum(widths)[:-1], axis=-1)
-    R, r = G.rotation(g), G.translation(g)
-
-    def rot(x):
-        return np.einsum("...ij,...j->...i", R, x)
-
-    alpha_r = a.copy() if issubclass(G, SE2) else rot(a)
-    return alpha_r, r + rot(b), rot(c)
-
-
-def abg_disagreement(
-    G: type[LieGroup], g: np.ndarray, aux: np.ndarray, *, chunk_mb: float = _DEFAULT_CHUNK_MB
-) -> dict[str, np.ndarray]:
-    """{"alpha", "beta", "gamma"}: diam{α^r_k}, diam{β^r_k} (metres), diam{γ^r_k}, Euclidean."""
-    names = ("alpha", "beta", "gamma")
-    opts = {"length_scale_m": 1.0, "rms": False, "pairs": None, "chunk_mb": chunk_mb}
-    return {name: _diam(x, None, **opts) for name, x in zip(names, abg_inertial(G, g, aux), strict=True)}
-
-
-def monotone_certificate(values_r: np.ndarray) -> float:
-    """Largest violation of Moreau's certificate (docs/math.md#discretisation) along axis 0, ≥ 0.
-
-    ``values_r`` is (T, N) or (T, N, n) in the inertial frame: per coordinate, max_k must not increase and
-    min_k must not decrease from one sample to the next.
-    """
-    x = np.asarray(values_r, dtype=float)
-    if x.ndim == 2:
-        x = x[..., None]
-    if x.shape[0] < 2:
-        return 0.0
-    hi, lo = x.max(axis=1), x.min(axis=1)
-    viol = max(float(np.max(np.diff(hi, axis=0))), float(np.max(-np.diff(lo, axis=0))))
-    return max(0.0, viol)
-
-
-def lyapunov_vk(eta: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """V_k = ½‖η − Π_C η‖² with Π_C(η) = a + BBᵀ(η − a) (BᵀB = I)."""
-    eta = np.asarray(eta, dtype=float)
-    a = np.asarray(a, dtype=float)
-    B = np.asarray(B, dtype=float).reshape(a.shape[-1], -1)
-    e = eta - a
-    r = e - (e @ B) @ B.T
-    return 0.5 * np.sum(r * r, axis=-1)
-
-
-# ---------------------------------------------------------------------------------------------------
-# Limit geometry (docs/math.md#metrics; the steering laws in #laws)
-
-
-@dataclass(frozen=True)
-class CircleFit:
-    """Per-agent circle of an SE(2) motion; NaN where |ω| is (numerically) zero."""
-
-    centres_m: np.ndarray  # (..., N, 2): s_k = J v^r_k / ω_k
-    radius_m: np.ndarray  # (..., N): ‖r_k − s_k‖ = ‖v^l_k‖/|ω_k| (1/|ω| at unit speed)
-    omega_rad_s: np.ndarray  # (..., N): turning rate ω_k
-    e_centre_m: np.ndarray  # (...,): diam{s_k}
-    omega_spread_rad_s: np.ndarray  # (...,): max_k ω_k − min_k ω_k
-
-
-def se2_circle_centres(
-    G: type[LieGroup], g: np.ndarray, xi: np.ndarray, *, chunk_mb: float = _DEFAULT_CHUNK_MB
-) -> CircleFit:
-    """Circle centres s_k = +J v^r_k/ω_k (docs/math.md#sign-corrections, S2) from poses and left velocities on SE(2)."""
-    if not issubclass(G, SE2):
-        raise ValueError(f"se2_circle_centres needs SE2, got {G.name}")
-    g = np.asarray(g, dtype=float)
-    xr = xi_right(G, g, xi)
-    w = xr[..., 2]
-    ok = np.abs(w) > _OMEGA_MIN
-    inv_w = np.where(ok, 1.0 / np.where(ok, w, 1.0), np.nan)
-    s = np.einsum("ij,...j->...i", _J, xr[..., :2]) * inv_w[..., None]
-    radius = np.linalg.norm(G.translation(g) - s, axis=-1)
-    e_centre = _diam(s, None, length_scale_m=1.0, rms=False, pairs=None, chunk_mb=chunk_mb)
-    return CircleFit(
-        centres_m=s,
-        radius_m=radius,
-        omega_rad_s=w,
-        e_centre_m=e_centre,
-        omega_spread_rad_s=w.max(axis=-1) - w.min(axis=-1),
-    )
-
-
-@dataclass(frozen=True)
-class HelixFit:
-    """Screw motion: rotation at rate_rad_s about the axis (axis_point_m, direction) plus axial drift."""
-
-    axis_point_m: np.ndarray  # (..., 3)
-    direction: np.ndarray  # (..., 3), unit
-    rate_rad_s: np.ndarray  # (...,): |ω|
-    radius_m: np.ndarray  # (...,): distance of the agent from the axis
-    axial_speed_m_s: np.ndarray  # (...,): velocity along the axis, ω̂·v (Ad-invariant)
-    pitch_m_per_rev: np.ndarray  # (...,): axial advance per revolution, 2π ω̂·v/|ω|
-
-
-def _nan_where_small(x: np.ndarray, norm: np.ndarray) -> np.ndarray:
-    ok = norm > _OMEGA_MIN
-    return np.where(ok[..., None] if x.ndim > norm.ndim else ok, x, np.nan)
-
-
-def se3_helix(alpha_r: np.ndarray, beta_r: np.ndarray, gamma_r: np.ndarray) -> HelixFit:
-    """Limit helix of SE(3) steering from inertial αβγ (docs/math.md#laws): Q e1 = γ + α × (r − β), unit speed.
-
-    c = β + α×γ/|α|², direction α̂, ρ = √(1 − (γ·α̂)²)/|α|, pitch 2π(γ·α̂)/|α|.
-    """
-    a = np.asarray(alpha_r, dtype=float)
-    b = np.asarray(beta_r, dtype=float)
-    c = np.asarray(gamma_r, dtype=float)
-    na = np.linalg.norm(a, axis=-1)
-    safe = np.where(na > _OMEGA_MIN, na, 1.0)
-    ahat = a / safe[..., None]
-    drift = np.sum(c * ahat, axis=-1)
-    point = b + np.cross(a, c) / (safe * safe)[..., None]
-    radius = np.sqrt(np.maximum(0.0, 1.0 - drift * drift)) / safe
-    return HelixFit(
-        axis_point_m=_nan_where_small(point, na),
-        direction=_nan_where_small(ahat, na),
-        rate_rad_s=na,
-        radius_m=_nan_where_small(radius, na),
-        axial_speed_m_s=_nan_where_small(drift, na),
-        pitch_m_per_rev=_nan_where_small(2.0 * np.pi * drift / safe, na),
-    )
-
-
-def se3_helix_from_velocity(G: type[LieGroup], g: np.ndarray, xi: np.ndarray) -> HelixFit:
-    """Screw of each agent's motion from its left velocity ξ^l (any speed).
-
-    From ξ^r = (v, ω) = Ad_g ξ^l: rate |ω|, axial speed ω̂·v (Ad-invariant), axis point ω×v/|ω|² (the foot
-    of the perpendicular from the world origin), radius ‖v^l − (v^l·ω̂^l)ω̂^l‖/|ω^l| (docs/math.md#other-corrections
-    C2; the body-frame velocity, so it is the agent's own distance from the axis).
-    """
-    if not issubclass(G, SE3):
-        raise ValueError(f"se3_helix_from_velocity needs SE3, got {G.name}")
-    xi = np.asarray(xi, dtype=float)
-    xr = xi_right(G, g, xi)
-    v, w = xr[..., :3], xr[..., 3:]
-    nw = np.linalg.norm(w, axis=-1)
-    safe = np.where(nw > _OMEGA_MIN, nw, 1.0)
-    what = w / safe[..., None]
-    axial = np.sum(v * what, axis=-1)
-    vl, wl = xi[..., :3], xi[..., 3:]
-    wlhat = wl / safe[..., None]
-    vperp = vl - np.sum(vl * wlhat, axis=-1)[..., None] * wlhat
-    return HelixFit(
-        axis_point_m=_nan_where_small(np.cross(w, v) / (safe * safe)[..., None], nw),
-        direction=_nan_where_small(what, nw),
-        rate_rad_s=nw,
-        radius_m=_nan_where_small(np.linalg.norm(vperp, axis=-1) / safe, nw),
-        axial_speed_m_s=_nan_where_small(axial, nw),
-        pitch_m_per_rev=_nan_where_small(2.0 * np.pi * axial / safe, nw),
-    )
-
-
-# ---------------------------------------------------------------------------------------------------
 # Prescribed patterns (docs/math.md#formations, #splay-circles)
 
 
@@ -823,202 +594,3 @@ def phase_pattern_error(G: type[LieGroup], g: np.ndarray, phases_rad: np.ndarray
         d = row[partners] - row[:, None]
         out[i] = np.max(np.abs((d + np.pi) % (2.0 * np.pi) - np.pi)) if np.isfinite(row).all() else math.nan
     return out.reshape(v.shape[:-1])
-
-
-# ---------------------------------------------------------------------------------------------------
-# Convergence figures (docs/math.md#metrics)
-
-
-class BoundedSeries:
-    """An error series known at every sample within bounds, ``lo[i] ≤ E[i] ≤ hi[i]``, and computed exactly
-    (``exact(i)``, cached) only at the samples a question needs: `t_eps`, `rate` and `convergence_table` ask
-    "is E[i] < x?", which the bounds answer wherever x is outside [lo[i], hi[i]] (docs/math.md#metrics).
-
-    The bounds must hold for the floats ``exact`` returns; a NaN bound, or lo = −inf and hi = +inf (a sample with
-    non-finite data), decides nothing, so that sample is evaluated. ``exact(i)`` NaN counts as not below x."""
-
-    __slots__ = ("_exact", "_values", "hi", "lo")
-
-    def __init__(self, lo, hi, exact: Callable[[int], float]) -> None:
-        self.lo = np.asarray(lo, dtype=float)
-        self.hi = np.asarray(hi, dtype=float)
-        if self.lo.ndim != 1 or self.lo.shape != self.hi.shape:
-            raise ValueError(f"BoundedSeries: lo {self.lo.shape} and hi {self.hi.shape} must be one and the same (T,)")
-        self._exact = exact
-        self._values: dict[int, float] = {}
-
-    @classmethod
-    def of(cls, e) -> BoundedSeries:
-        """A series known exactly: its bounds are its values."""
-        e = np.asarray(e, dtype=float).reshape(-1)
-        return cls(e, e, lambda i: float(e[i]))
-
-    @classmethod
-    def maximum(cls, *parts: BoundedSeries) -> BoundedSeries:
-        """The samplewise maximum of the parts, NaN where one is NaN (as `np.maximum`)."""
-        lo = functools.reduce(np.maximum, [p.lo for p in parts])
-        hi = functools.reduce(np.maximum, [p.hi for p in parts])
-        return cls(lo, hi, lambda i: float(functools.reduce(np.maximum, [p.value(i) for p in parts])))
-
-    def __len__(self) -> int:
-        return len(self.lo)
-
-    def __truediv__(self, c: float) -> BoundedSeries:
-        """E / c for a constant c > 0 (division is monotone in floats: the bounds still hold)."""
-        if not c > 0.0:
-            raise ValueError(f"BoundedSeries: divide by a constant > 0, got {c}")
-        return BoundedSeries(self.lo / c, self.hi / c, lambda i: self.value(i) / c)
-
-    @property
-    def n_exact(self) -> int:
-        """How many samples have been evaluated exactly."""
-        return len(self._values)
-
-    def value(self, i: int) -> float:
-        """E[i], exactly (negative i from the end)."""
-        i = range(len(self))[i]
-        v = self._values.get(i)
-        if v is None:
-            v = self._values[i] = float(self._exact(i))
-        return v
-
-    def first_below(self, x: float, start: int = 0) -> int | None:
-        """The first sample i ≥ start with E[i] < x, or None."""
-        surely = self.hi[start:] < x
-        for i in np.flatnonzero(~(self.lo[start:] >= x)):
-            if surely[i] or self.value(start + int(i)) < x:
-                return start + int(i)
-        return None
-
-    def last_not_below(self, x: float) -> int | None:
-        """The last sample i with E[i] ≥ x or NaN, or None."""
-        surely = self.lo >= x
-        for i in np.flatnonzero(~(self.hi < x))[::-1]:
-            if surely[i] or not self.value(int(i)) < x:
-                return int(i)
-        return None
-
-
-def _entry(t: np.ndarray, i: int, e_i: float, e_next: float, eps: float, interpolate: bool) -> float:
-    """t_ε from the last sample i ≥ eps (value e_i) and the next one (e_next < eps)."""
-    if not interpolate or not (e_i > 0.0 and e_next > 0.0) or not np.isfinite(e_i):
-        return float(t[i + 1])
-    la, lb = math.log(e_i), math.log(e_next)
-    frac = (la - math.log(eps)) / (la - lb)
-    return float(t[i] + frac * (t[i + 1] - t[i]))
-
-
-def t_eps(t, e, eps: float, *, interpolate: bool = True) -> float | None:
-    """t_ε: the time after which e stays < eps; None if the last sample is not below eps.
-
-    With ``interpolate`` the entry is located log-linearly between the last sample ≥ eps and the next one.
-    NaN counts as not below eps. ``e`` is an array or a `BoundedSeries` (evaluated at those samples only).
-    """
-    t = np.asarray(t, dtype=float)
-    if isinstance(e, BoundedSeries):
-        if len(e) == 0:
-            return None
-        i = e.last_not_below(eps)
-        if i == len(e) - 1:
-            return None
-        return float(t[0]) if i is None else _entry(t, i, e.value(i), e.value(i + 1), eps, interpolate)
-    e = np.asarray(e, dtype=float)
-    below = e < eps
-    if len(e) == 0 or not below[-1]:
-        return None
-    above = np.nonzero(~below)[0]
-    if len(above) == 0:
-        return float(t[0])
-    i = int(above[-1])  # e[i] ≥ eps > e[i+1]
-    return _entry(t, i, e[i], e[i + 1], eps, interpolate)
-
-
-def rate(t, e, *, hi: float = 1e-2, lo: float = 1e-5) -> float | None:
-    """Exponential rate λ = −Δ ln E / Δt between the first samples below hi and below lo (None if unreached).
-
-    ``e`` is an array or a `BoundedSeries` (evaluated at those two samples only)."""
-    t = np.asarray(t, dtype=float)
-    if isinstance(e, BoundedSeries):
-        i = e.first_below(hi)
-        j = None if i is None else e.first_below(lo, start=i)
-        if j is None:
-            return None
-        e_i, e_j = e.value(i), e.value(j)
-    else:
-        e = np.asarray(e, dtype=float)
-        ih = np.nonzero(e < hi)[0]
-        if len(ih) == 0:
-            return None
-        i = int(ih[0])
-        il = np.nonzero(e[i:] < lo)[0]
-        if len(il) == 0:
-            return None
-        j = i + int(il[0])
-        e_i, e_j = e[i], e[j]
-    if j == i or not (e_i > 0.0 and e_j > 0.0):
-        return None
-    return float(-(math.log(e_j) - math.log(e_i)) / (t[j] - t[i]))
-
-
-@dataclass(frozen=True)
-class ConvergenceRow:
-    name: str
-    initial: float
-    final: float
-    t_eps_s: dict[float, float | None]
-    rate_per_s: float | None
-
-
-def convergence_table(
-    series: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    *,
-    eps: Sequence[float] = (1e-2, 1e-3),
-    rate_hi: float = 1e-2,
-    rate_lo: float = 1e-5,
-) -> list[ConvergenceRow]:
-    """One row per named error series {name: (t, e)}: E(0), E(end), t_ε for each eps, rate. Each e is an array
-    or a `BoundedSeries`, evaluated exactly at the samples those figures need only."""
-    rows = []
-    for name, (t, e) in series.items():
-        if not isinstance(e, BoundedSeries):
-            e = np.asarray(e, dtype=float)
-        at = e.value if isinstance(e, BoundedSeries) else lambda i, e=e: float(e[i])
-        rows.append(
-            ConvergenceRow(
-                name=name,
-                initial=at(0) if len(e) else math.nan,
-                final=at(-1) if len(e) else math.nan,
-                t_eps_s={float(x): t_eps(t, e, x) for x in eps},
-                rate_per_s=rate(t, e, hi=rate_hi, lo=rate_lo),
-            )
-        )
-    return rows
-
-
-def format_table(rows: Iterable[ConvergenceRow]) -> str:
-    """Fixed-width text rendering of `convergence_table` rows ("—" where a figure was not reached)."""
-    rows = list(rows)
-    eps_keys = sorted({k for r in rows for k in r.t_eps_s}, reverse=True)
-
-    def num(x, fmt):
-        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
-
-    header = ["metric", "E(0)", "E(end)", *[f"t({k:.0e}) s" for k in eps_keys], "rate 1/s"]
-    body = [
-        [
-            r.name,
-            num(r.initial, ".3e"),
-            num(r.final, ".3e"),
-            *[num(r.t_eps_s.get(k), ".2f") for k in eps_keys],
-            num(r.rate_per_s, ".4f"),
-        ]
-        for r in rows
-    ]
-    widths = [max(len(line[c]) for line in [header, *body]) for c in range(len(header))]
-
-    def fmt_line(cells):
-        first = cells[0].ljust(widths[0])
-        return "  ".join([first, *(c.rjust(wd) for c, wd in zip(cells[1:], widths[1:], strict=True))])
-
-    lines = [fmt_line(header), "  ".join("-" * wd for wd in widths), *(fmt_line(b) for b in body)]
-    return "\n".join(lines)

@@ -13,11 +13,14 @@ from collections.abc import Callable
 import numpy as np
 
 from swarm._bus import Bus
+from swarm._channels import Channel, channels_for
+from swarm._keys import Keys, parse_block
 from swarm._liveness import AgentTokens
 from swarm._scenario import Scenario
+from swarm._secret import run_secret
 from swarm._text import alive_text
 from swarm._trajectory import unique_ints
-from swarm._wire import SCHEMA_VERSION, Channel, Control, Event, Keys, channels_for, parse_block, run_secret
+from swarm._wire import SCHEMA_VERSION, Control, Event
 
 __all__ = ["Node", "publish_control", "wall_ns"]
 

@@ -23,7 +23,10 @@ from typing import ClassVar
 import numpy as np
 
 from swarm._laws import Law, Neighbourhood, SE2CircleEstimator, StepBound
-from swarm._lie import SE2, SE3, SO3, LieGroup, Rn
+from swarm._lie import LieGroup, Rn
+from swarm._lie_se2 import SE2
+from swarm._lie_se3 import SE3
+from swarm._lie_so3 import SO3
 
 __all__ = [
     "SHAPES",

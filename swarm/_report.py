@@ -9,6 +9,9 @@ import numpy as np
 
 from swarm import _bounds as B
 from swarm import _metrics as M
+from swarm._aux_metrics import abg_inertial, eta_disagreement_left, lyapunov_vk
+from swarm._convergence import BoundedSeries, ConvergenceRow, convergence_table, format_table, t_eps
+from swarm._limit_motion import se2_circle_centres, se3_helix_from_velocity
 from swarm._scenario import Scenario
 from swarm._trajectory import Trajectory
 
@@ -21,7 +24,7 @@ class ConvergenceReport:
     target: str  # the error the law is judged by, e.g. "E_TC"
     eps: float
     t_coordinated_s: float | None
-    rows: list[M.ConvergenceRow]
+    rows: list[ConvergenceRow]
     geometry: dict[str, float] = field(default_factory=dict)
     text: str = ""
 
@@ -46,7 +49,7 @@ def error_series(sc: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
         return _error_series(sc, traj, bounded=False)
 
 
-def _error_series(sc: Scenario, traj: Trajectory, *, bounded: bool) -> dict[str, np.ndarray | M.BoundedSeries]:
+def _error_series(sc: Scenario, traj: Trajectory, *, bounded: bool) -> dict[str, np.ndarray | BoundedSeries]:
     """The errors of `error_series`; with ``bounded`` the pairwise maxima over the agents (the diameters, E_LIC, the
     SO(3)/Rⁿ formation error) are `BoundedSeries`, which give the same floats at the samples they are asked for."""
     G = sc.lie_group()
@@ -62,26 +65,26 @@ def _error_series(sc: Scenario, traj: Trajectory, *, bounded: bool) -> dict[str,
             return B.diameter_bounded(x, G, length_scale_m=length_scale_m)
 
         ric, lic = B.e_ric_bounded(G, xi, length_scale_m=L), B.e_lic_bounded(G, g, xi, length_scale_m=L)
-        tc = M.BoundedSeries.maximum(ric, lic)
+        tc = BoundedSeries.maximum(ric, lic)
     else:
         def diam(x, G=None, length_scale_m=1.0):
-            return M.eta_disagreement_left(x, G=G, length_scale_m=length_scale_m)
+            return eta_disagreement_left(x, G=G, length_scale_m=length_scale_m)
 
         ric, lic = M.e_ric(G, xi, length_scale_m=L), M.e_lic(G, g, xi, length_scale_m=L)
         tc = np.maximum(ric, lic)
-    out: dict[str, np.ndarray | M.BoundedSeries] = {"E_RIC": ric, "E_LIC": lic, "E_TC": tc}
+    out: dict[str, np.ndarray | BoundedSeries] = {"E_RIC": ric, "E_LIC": lic, "E_TC": tc}
     if law.aux_kind == "eta_r":
         out["E_eta_r"] = diam(M.xi_right(G, g, law.eta_left(aux)), G, length_scale_m=L)
     elif law.aux_kind == "eta_l":
         out["E_eta_l"] = diam(law.eta_left(aux), G, length_scale_m=L)
     elif law.aux_kind == "abg":
-        for name, e in zip(("alpha", "beta", "gamma"), M.abg_inertial(G, g, aux), strict=True):
+        for name, e in zip(("alpha", "beta", "gamma"), abg_inertial(G, g, aux), strict=True):
             out[f"E_{name}_r"] = diam(e)
     elif law.aux_kind == "centre":
         out["E_centre_estimate"] = diam(G.translation(g) + np.einsum(
             "...ij,...j->...i", G.rotation(g), aux[..., :2]))
     if not law.actuation.is_full:
-        out["max V_k"] = M.lyapunov_vk(law.eta_left(aux), law.actuation.a, law.actuation.B).max(axis=-1)
+        out["max V_k"] = lyapunov_vk(law.eta_left(aux), law.actuation.a, law.actuation.B).max(axis=-1)
     offsets = sc.formation_offsets()
     if offsets is not None:
         formation = B.formation_error_bounded if bounded else M.formation_error
@@ -97,7 +100,7 @@ def target_error(sc: Scenario, traj: Trajectory) -> tuple[str, float]:
     return name, float(error_series(sc, traj)[name][-1])
 
 
-def _splay_series(law, G, g, e_tc, keep, L, diam) -> dict[str, np.ndarray | M.BoundedSeries]:
+def _splay_series(law, G, g, e_tc, keep, L, diam) -> dict[str, np.ndarray | BoundedSeries]:
     """Circle-centre spread, the order parameters and, for a prescribed pattern, the phase error; E_splay, the
     target, is the largest of E_TC, E_centre_m / L and the phase error (docs/math.md#splay-circles)."""
     out = {"E_centre_m": diam(M.steering_centres(G, g, omega0=law.omega0))}
@@ -108,8 +111,8 @@ def _splay_series(law, G, g, e_tc, keep, L, diam) -> dict[str, np.ndarray | M.Bo
         phase = out["max |p_m|"]
     else:
         phase = out["E_phase_rad"] = M.phase_pattern_error(G, g, law.phases[keep])
-    if isinstance(e_tc, M.BoundedSeries):
-        out["E_splay"] = M.BoundedSeries.maximum(e_tc, out["E_centre_m"] / L, M.BoundedSeries.of(phase))
+    if isinstance(e_tc, BoundedSeries):
+        out["E_splay"] = BoundedSeries.maximum(e_tc, out["E_centre_m"] / L, BoundedSeries.of(phase))
     else:
         out["E_splay"] = np.maximum(np.maximum(e_tc, out["E_centre_m"] / L), phase)
     return out
@@ -126,12 +129,12 @@ def limit_geometry(sc: Scenario, traj: Trajectory) -> dict[str, float]:
     keep = traj.survivors()
     g, xi = traj.g[-1, keep], traj.xi[-1, keep]
     if G.name == "SE2":
-        fit = M.se2_circle_centres(G, g, xi)
+        fit = se2_circle_centres(G, g, xi)
         c = fit.centres_m
         return {"centre_x_m": _nanmean(c[:, 0]), "centre_y_m": _nanmean(c[:, 1]), "radius_m": _nanmean(fit.radius_m),
                 "turning_rate_rad_s": float(np.mean(fit.omega_rad_s)), "E_centre_m": float(fit.e_centre_m)}
     if G.name == "SE3":
-        fit = M.se3_helix_from_velocity(G, g, xi)
+        fit = se3_helix_from_velocity(G, g, xi)
         out = {"rate_rad_s": float(np.mean(fit.rate_rad_s))}
         if np.isfinite(fit.radius_m).any():  # a screw motion; straight lines have no axis
             out |= {"radius_m": _nanmean(fit.radius_m), "pitch_m_per_rev": _nanmean(fit.pitch_m_per_rev)}
@@ -151,8 +154,8 @@ def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
     with np.errstate(over="ignore", invalid="ignore"):
         series = _error_series(sc, traj, bounded=bounded)
     target = f"E_{law.target}"
-    rows = M.convergence_table({k: (traj.t, v) for k, v in series.items()}, eps=(1e-2, eps) if eps < 1e-2 else (eps,))
-    t_c = M.t_eps(traj.t, series[target], eps)
+    rows = convergence_table({k: (traj.t, v) for k, v in series.items()}, eps=(1e-2, eps) if eps < 1e-2 else (eps,))
+    t_c = t_eps(traj.t, series[target], eps)
     coordinated = t_c is not None
     geometry = limit_geometry(sc, traj)
     final = next(r.final for r in rows if r.name == target)
@@ -160,5 +163,5 @@ def convergence_report(sc: Scenario, traj: Trajectory) -> ConvergenceReport:
                else f"NOT COORDINATED: {target} = {final:.3g} ≥ {eps:g} at the end of the run")
     geo = "  ".join(f"{k} = {v:.4g}" for k, v in geometry.items() if math.isfinite(v))
     text = "\n".join([f"{sc.name}: {law.describe()}, N = {sc.n_agents}, graph {sc.graph.kind}",
-                      M.format_table(rows), *( [f"limit motion: {geo}"] if geo else []), verdict])
+                      format_table(rows), *( [f"limit motion: {geo}"] if geo else []), verdict])
     return ConvergenceReport(coordinated, target, eps, t_c, rows, geometry, text)

@@ -18,7 +18,9 @@ import numpy as np
 
 from swarm._laws import SO3_UNDERACTUATED, Actuation, Gains, Law, steering_actuation
 from swarm._lawset import get_law
-from swarm._lie import SE2, LieGroup, get_group
+from swarm._lie import LieGroup
+from swarm._lie_groups import get_group
+from swarm._lie_se2 import SE2
 from swarm._patterns import formation_offsets, random_near_identity
 from swarm._ticks import steps
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from coordinator.recording._scene import MAX_SERIES, LinkLatency, LinkStates, link_latency
-from swarm._wire import _links_reason
+from swarm._channels import _links_reason
 from swarm.lie import SE2, SE3, SO3
 from swarm.scenario import load_scenario
 from swarm.wire import SCHEMA_VERSION, LinkStats, PoseRows, channels_for
@@ -151,7 +151,7 @@ def test_link_latency_from_arrays_is_the_entry_by_entry_rule(n):
 
 
 def test_a_large_link_report_s_receivers_must_increase():
-    from swarm._wire import _decreasing_somewhere
+    from swarm._channels import _decreasing_somewhere
 
     rng = np.random.default_rng(SEED)
     for _ in range(200):

@@ -12,9 +12,8 @@ import pytest
 import sim_world._dynamics as dynamics
 from sim_world import ReferenceSwarm
 from sim_world._dynamics import apply_increment, integrate, orthonormalise
-from swarm._lie import entries, pose_buffer
 from swarm.laws import Neighbourhood, segment_sum
-from swarm.lie import SE2, SE3, SO3
+from swarm.lie import SE2, SE3, SO3, entries, pose_buffer
 from swarm.scenario import load_scenario
 
 SEED = 20261213

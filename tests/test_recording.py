@@ -160,7 +160,7 @@ def test_graph_view_edges_follow_the_delivered_adjacency(faulted):
 def test_circle_centre_estimates_converge_to_the_reference_circle_centre(faulted):
     """SE(2): each agent's circle-centre estimate (from its own auxiliary state) ends on the reference's circle."""
     from sim_world._reference import run_reference
-    from swarm import _metrics as M
+    from swarm import metrics as M
 
     sc, out, _ = faulted
     G, law = sc.lie_group(), sc.build_law()
@@ -186,7 +186,7 @@ def test_helix_and_rotation_axis_estimates_converge_to_the_true_axis(name, tmp_p
     (the reference run logged by `log_trajectory`, as `swarm reference --rrd` does: no live run needed)."""
     from coordinator.recording import log_trajectory
     from sim_world._reference import run_reference
-    from swarm import _metrics as M
+    from swarm import metrics as M
 
     sc = R.scenario(name, n_agents=4, duration_s=4.0, seed=SEED)
     G = sc.lie_group()

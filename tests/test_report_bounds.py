@@ -74,7 +74,7 @@ def _swarm(G, *, n, T, dt_s, decay, plateau, wobble, seed):
 def _series(G, g, xi, L, *, bounded):
     if bounded:
         ric, lic = B.e_ric_bounded(G, xi, length_scale_m=L), B.e_lic_bounded(G, g, xi, length_scale_m=L)
-        return {"E_RIC": ric, "E_LIC": lic, "E_TC": _metrics.BoundedSeries.maximum(ric, lic)}
+        return {"E_RIC": ric, "E_LIC": lic, "E_TC": M.BoundedSeries.maximum(ric, lic)}
     ric, lic = M.e_ric(G, xi, length_scale_m=L), M.e_lic(G, g, xi, length_scale_m=L)
     return {"E_RIC": ric, "E_LIC": lic, "E_TC": np.maximum(ric, lic)}
 
@@ -182,15 +182,15 @@ def test_the_report_of_a_large_reference_swarm_equals_the_array_report(monkeypat
 
 def test_a_bounded_series_answers_like_its_array():
     e = np.array([5.0, np.nan, 2e-3, 5e-4, np.inf, 8e-4, 1e-6, 2e-7])
-    s = _metrics.BoundedSeries.of(e)
+    s = M.BoundedSeries.of(e)
     t = np.arange(len(e)) * 0.1
     for eps in (1e-3, 1e-2, 1e-5, 1e-9):
         assert repr(M.t_eps(t, s, eps)) == repr(M.t_eps(t, e, eps))
     assert repr(M.rate(t, s, hi=1e-2, lo=1e-6)) == repr(M.rate(t, e, hi=1e-2, lo=1e-6))
-    assert len(_metrics.BoundedSeries.of([])) == 0 and M.t_eps([], _metrics.BoundedSeries.of([]), 1e-3) is None
+    assert len(M.BoundedSeries.of([])) == 0 and M.t_eps([], M.BoundedSeries.of([]), 1e-3) is None
     assert (s / 2.0).value(0) == 2.5 and s.value(-1) == 2e-7
     with pytest.raises(ValueError):
-        _metrics.BoundedSeries([0.0], [0.0, 1.0], float)
+        M.BoundedSeries([0.0], [0.0, 1.0], float)
     with pytest.raises(ValueError):
         s / 0.0
 

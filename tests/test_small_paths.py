@@ -14,11 +14,13 @@ import os
 import numpy as np
 import pytest
 
+import swarm._channels as channels
 import swarm._lie as lie
-import swarm._wire as wire
-from swarm._lie import SE2, SE3, SO3, cross, rotate, rotate_t
-from swarm._wire import Channel, PoseRows, StateRows, States, channels_for
+from swarm._channels import Channel, channels_for
+from swarm._lie import cross, rotate, rotate_t
+from swarm._wire import PoseRows, StateRows, States
 from swarm.laws import Neighbourhood
+from swarm.lie import SE2, SE3, SO3
 from topology._channel import LinkModel, LinkParams, uniform
 
 SEED = 20261213
@@ -160,7 +162,7 @@ def test_hmac_tags_match_fixed_vectors(secret, key, body, tag):
     ch = Channel(States, secret=secret)
     assert ch._tag(key, body).hex() == tag and ch._tag(key, body).hex() == tag  # fresh, then cached
     other = Channel(States, secret=secret)
-    for i in range(wire._KEY_CACHE_MAX + 1):  # the cache full: further keys are computed each time, as right
+    for i in range(channels._KEY_CACHE_MAX + 1):  # the cache full: further keys are computed each time, as right
         other._tag(f"filler/{i}", b"")
     assert key not in other._macs and other._tag(key, body).hex() == tag
     assert ch._tag(key + "x", body).hex() != tag and ch._tag(key, body + b"x").hex() != tag

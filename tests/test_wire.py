@@ -1,4 +1,4 @@
-"""The key-expression layout of a run (swarm/_wire.py Keys, the one place keys are built), pinned against the
+"""The key-expression layout of a run (swarm/_keys.py Keys, the one place keys are built), pinned against the
 README's key table; and the isolation it promises: the keys of two runs never meet."""
 
 from __future__ import annotations
