@@ -57,7 +57,7 @@ def test_hosted_realtime_coordinates(tmp_path):
     # at k_c = k_p = 3 the reference is below eps = 1e-2 from 3.2 s: 1.5× that of wall time
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=8, duration_s=5.0, seed=SEED, gains=GainsSpec(k_c=3.0, k_p=3.0))
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
-    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--agents-per-process", "4", "--no-ghost")
+    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--agents-per-process", "4", "--no-record")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tr, summary = R.load(out)
     assert summary["convergence"]["coordinated"]

@@ -163,7 +163,7 @@ def test_stopped_agent_is_a_lossy_link_in_realtime(tmp_path):
     # k_c = k_p = 3: the swarm coordinates again within the 3 s left after agent 1 resumes
     sc = R.scenario("tc-biinvariant-so3-ring", graph="complete", n_agents=4, duration_s=7.0, seed=SEED,
                     gains=GainsSpec(k_c=3.0, k_p=3.0))
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop", "--no-ghost")
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "rel-stop", "--no-record")
     lines = S.Lines(proc)
     ticks = None
     try:
@@ -211,7 +211,7 @@ def test_stopped_agent_stalls_lockstep_with_a_clear_message_not_a_hang(tmp_path)
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=4, duration_s=30.0, seed=SEED)
     sc = msgspec.structs.replace(sc, runtime=msgspec.structs.replace(sc.runtime, stall_timeout_s=1.5))
     summary, _ = _lockstep_then_signal(sc, tmp_path, "rel-stall", target=lambda r: S.agent_pid(r, 2),
-                                       sig=signal.SIGSTOP)
+                                       sig=signal.SIGSTOP, extra=("--no-record",))
     # the stopped agent is named (as ranges: "agent 2", "agents 1–3"); its ring neighbours, waiting for its state,
     # may be listed with it
     listed = re.search(r"from agents? ([\d–, ]+) within 1\.5 s", summary["failure"])

@@ -30,7 +30,7 @@ def test_lockstep_equals_reference_across_processes(tmp_path):
     every state sent arrived, none dropped. Every law, graph, channel model and scripted fault is checked alike
     on the memory bus (tests/test_in_process.py); this is the same claim with the transport in the loop."""
     sc = R.scenario(LAW_SCENARIOS["se3_steering_helical"], graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep")
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--no-record")
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1 = ran fine, not yet coordinated after 1 s
     _, summary = assert_matches_reference(sc, out)
     assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
@@ -44,7 +44,8 @@ def test_lockstep_equals_reference_across_processes(tmp_path):
 def test_lockstep_equals_reference_through_a_router(tmp_path):
     sc = R.scenario("se2-steering-switch", graph="switch", n_agents=6, duration_s=1.0, seed=SEED)
     # two hosted blocks of three agents: states still cross processes through the router, with fewer start-ups
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router", "--agents-per-process", "3")
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--zenoh-topology", "router", "--agents-per-process", "3",
+                      "--no-record")
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     _, summary = assert_matches_reference(sc, out)
     assert summary["zenoh_topology"] == "router"
@@ -65,7 +66,7 @@ def test_realtime_coordinates(name, overrides, tmp_path):
 
     sc = R.scenario(name, seed=SEED, gains=GainsSpec(k_c=3.0, k_p=3.0), **overrides)
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
-    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--no-ghost")
+    proc, out = R.run(sc, tmp_path, "--clock", "realtime", "--no-record")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tr, summary = R.load(out)
     assert summary["convergence"]["coordinated"]
@@ -81,7 +82,7 @@ def test_realtime_coordinates(name, overrides, tmp_path):
 def test_sigkilled_agent_is_reported_within_a_second_and_the_rest_go_on(tmp_path):
     # killed as the run starts and lost within a second: 2.5 s leave the others 150 ticks and more to go on
     sc = R.scenario("tc-biinvariant-so3-ring", n_agents=6, duration_s=2.5, seed=SEED)
-    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test", "--no-ghost")
+    proc, out = S.spawn(sc, tmp_path, "--clock", "realtime", "--run-id", "kill-test", "--no-record")
     lines = S.Lines(proc)
     try:
         lines.wait_for("coordinator: start", timeout=60)

@@ -27,7 +27,8 @@ def test_a_foreign_process_without_the_secret_changes_nothing(tmp_path):
     still equals the reference bit for bit (to 1e-9), and every attempt is counted."""
     sc = R.scenario("tc-general-so3-ring", n_agents=4, duration_s=2.0, seed=SEED)
     endpoint = free_tcp_endpoint()
-    proc, out = S.spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "forge-test", "--listen", endpoint)
+    proc, out = S.spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "forge-test", "--listen", endpoint,
+                       "--no-record")
     lines = S.Lines(proc)
     keys = Keys("forge-test")
     forger = Channel(States, secret=b"not the run secret, sixteen+ bytes")
@@ -67,9 +68,11 @@ def test_two_runs_on_one_zenoh_network_do_not_cross(tmp_path):
     sc_b = R.scenario("se2-steering-switch", graph="switch", n_agents=4, duration_s=1.5, seed=SEED + 1)
     endpoint = free_tcp_endpoint()
     # two hosted blocks of two agents a run: states still cross processes, with half the start-ups
-    pa, out_a = S.spawn(sc_a, a_dir, "--run-id", "iso-a", "--listen", endpoint, "--agents-per-process", "2")
+    pa, out_a = S.spawn(sc_a, a_dir, "--run-id", "iso-a", "--listen", endpoint, "--agents-per-process", "2",
+                        "--no-record")
     la = S.Lines(pa)
-    pb, out_b = S.spawn(sc_b, b_dir, "--run-id", "iso-b", "--connect", endpoint, "--agents-per-process", "2")
+    pb, out_b = S.spawn(sc_b, b_dir, "--run-id", "iso-b", "--connect", endpoint, "--agents-per-process", "2",
+                        "--no-record")
     lb = S.Lines(pb)
     try:
         assert pa.wait(timeout=180) in (0, 1), la.text()
@@ -125,7 +128,7 @@ def test_a_lockstep_run_over_tls_coordinates_and_a_client_without_the_ca_is_refu
     sc = msgspec.structs.replace(sc, convergence=msgspec.structs.replace(sc.convergence, eps=1e-2))
     endpoint = "tls/127.0.0.1:" + free_tcp_endpoint().rsplit(":", 1)[1]
     proc, out = S.spawn(sc, tmp_path, "--clock", "lockstep", "--run-id", "tls-run", "--listen", endpoint,
-                       "--zenoh-config", str(config), "--no-ghost")
+                       "--zenoh-config", str(config), "--no-record")
     lines = S.Lines(proc)
     try:
         lines.wait_for("coordinator: start", timeout=60)

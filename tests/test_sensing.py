@@ -28,7 +28,7 @@ from topology import SensedEdges, SensorModel, build_schedule
 from topology._channel import uniform
 from topology._sensing import uniform_draws
 
-TAG_BYTES = 16  # the HMAC tag under every signed message (swarm/_wire.py)
+TAG_BYTES = 16  # the HMAC tag under every signed message (swarm/_channels.py)
 
 SEED = 20261218
 print(f"test_sensing seed {SEED}")
@@ -302,7 +302,7 @@ def test_relative_sensing_over_zenoh_equals_the_reference_with_noise(tmp_path):
     raw = msgspec.to_builtins(R.scenario("se2-steering-switch", n_agents=5, duration_s=1.0, seed=SEED))
     raw["channel"] = {"loss": 0.2}
     sc = _relative(msgspec.convert(raw, Scenario), **NOISY["SE2"])
-    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "4")
+    proc, out = R.run(sc, tmp_path, "--clock", "lockstep", "--agents-per-process", "4", "--no-record")
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     tr, summary = R.load(out)
     ref = run_reference(sc)
