@@ -381,9 +381,8 @@ class _ZenohQuery:
         self.payload = query.payload.to_bytes() if query.payload is not None else b""
 
     def reply(self, payload: bytes) -> None:
-        # an acknowledgement is never dropped for a full TX queue: the CLI that asked would report a fault it
-        # requested as unanswered although the run applied it
-        self._query.reply(self.key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        # with the query's congestion control, BLOCK (ZenohBus.query): zenoh gives a reply its query's QoS
+        self._query.reply(self.key, payload)
 
 
 class ZenohBus:
@@ -426,7 +425,12 @@ class ZenohBus:
 
     def query(self, key: str, payload: bytes, *, timeout_s: float) -> list[Reply]:
         out = []
-        for reply in self.session.get(key, payload=payload, timeout=timeout_s):
+        # BLOCK, and so is the reply (zenoh gives it the query's QoS): an acknowledgement is never dropped for a
+        # full TX queue, where the CLI that asked would report a fault it requested as unanswered although the run
+        # applied it
+        replies = self.session.get(key, payload=payload, timeout=timeout_s,
+                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        for reply in replies:
             if reply.ok is not None:
                 out.append(Reply(ok=reply.ok.payload.to_bytes()))
             else:
