@@ -134,6 +134,8 @@ def plot(rows: list[dict], path, *, duration_s: float = DURATION_S) -> None:
     not coordinate within the duration. Drawn with Pillow (a dependency of rerun-sdk); there is no plotting library."""
     from PIL import Image, ImageDraw
 
+    from bench._plot import GREY_AXIS, PALETTE, frame, legend_entry, series
+
     t = [r for r in rows if r["section"] == "t_ε against delay"]
     laws = list(dict.fromkeys(r["law"] for r in t))
     max_delay = max(r["delay_ms"] for r in t) or 1.0
@@ -141,27 +143,24 @@ def plot(rows: list[dict], path, *, duration_s: float = DURATION_S) -> None:
     n_rows = (len(laws) + 1 + cols - 1) // cols
     img = Image.new("RGB", (cols * w, n_rows * h), "white")
     draw = ImageDraw.Draw(img)
-    colours = {False: (31, 119, 180), True: (255, 127, 14)}
+    colours = {False: PALETTE[0], True: PALETTE[1]}
     for i, law in enumerate(laws):
         x0, y0 = (i % cols) * w + pad, (i // cols) * h + 22
         pw, ph = w - pad - 12, h - 22 - 34
-        draw.rectangle([x0, y0, x0 + pw, y0 + ph], outline=(160, 160, 160))
+        frame(draw, x0, y0, pw, ph)
         draw.text((x0, y0 - 16), law, fill="black")
         for frac in (0.0, 0.5, 1.0):
             yy = y0 + ph - frac * ph
-            draw.text((x0 - 30, yy - 6), f"{frac * duration_s:.0f}", fill=(90, 90, 90))
+            draw.text((x0 - 30, yy - 6), f"{frac * duration_s:.0f}", fill=GREY_AXIS)
             xx = x0 + frac * pw
-            draw.text((xx - 10, y0 + ph + 4), f"{frac * max_delay / 1e3:g}", fill=(90, 90, 90))
+            draw.text((xx - 10, y0 + ph + 4), f"{frac * max_delay / 1e3:g}", fill=GREY_AXIS)
         for compensate in (False, True):
             pts = sorted((r["delay_ms"], r["t_eps_s"]) for r in t if r["law"] == law
                          and r["compensate_delay"] is compensate)
             off = 3 if compensate else -3  # side by side where the two coincide
             xy = [(x0 + d / max_delay * pw + off, y0 + ph - min(te, duration_s) / duration_s * ph)
                   for d, te in pts if te is not None]
-            if len(xy) > 1:
-                draw.line(xy, fill=colours[compensate], width=2)
-            for px, py in xy:
-                draw.ellipse([px - 3, py - 3, px + 3, py + 3], fill=colours[compensate])
+            series(draw, xy, colours[compensate])
             for d, te in pts:
                 if te is None:
                     px, py = x0 + d / max_delay * pw + off, y0 + 4
@@ -170,8 +169,7 @@ def plot(rows: list[dict], path, *, duration_s: float = DURATION_S) -> None:
     lx, ly = (len(laws) % cols) * w + pad, (len(laws) // cols) * h + 30
     draw.text((lx, ly), "t_eps (s) against constant delay (s)", fill="black")
     for k, (compensate, label) in enumerate(((False, "compensate_delay = false"), (True, "compensate_delay = true"))):
-        draw.line([lx, ly + 30 + 20 * k, lx + 30, ly + 30 + 20 * k], fill=colours[compensate], width=3)
-        draw.text((lx + 38, ly + 24 + 20 * k), label, fill="black")
+        legend_entry(draw, lx, ly + 30 + 20 * k, colours[compensate], label, text_dx=38)
     draw.text((lx, ly + 80), f"x at the top: not within {duration_s:g} s", fill="black")
     draw.text((lx, ly + 96), "reference swarm, built-in scenarios", fill="black")
     img.save(path)

@@ -86,6 +86,8 @@ def plot(rows: list[dict], path) -> None:
     noise). Drawn with Pillow (a dependency of rerun-sdk); there is no plotting library."""
     from PIL import Image, ImageDraw
 
+    from bench._plot import GREY_AXIS, PALETTE, frame, legend_entry, series
+
     floors = [r for r in rows if r["section"] == "error floor"]
     sigmas = sorted(float(k.split("= ")[1]) for k in floors[0] if k.startswith("σ = "))
     positive = [s for s in sigmas if s > 0]
@@ -97,7 +99,7 @@ def plot(rows: list[dict], path) -> None:
     img = Image.new("RGB", (w + legend_w, h), "white")
     draw = ImageDraw.Draw(img)
     x0, y0, pw, ph = pad, 20, w - pad - 20, h - 20 - 50
-    draw.rectangle([x0, y0, x0 + pw, y0 + ph], outline=(160, 160, 160))
+    frame(draw, x0, y0, pw, ph)
 
     def xy(sigma: float, e: float) -> tuple[float, float]:
         ls = lo_s if sigma == 0 else np.log10(sigma)
@@ -107,23 +109,16 @@ def plot(rows: list[dict], path) -> None:
     for d in range(int(lo_e), int(hi_e) + 1, 2):
         _, yy = xy(1.0, 10.0 ** d)
         draw.line([x0, yy, x0 + pw, yy], fill=(235, 235, 235))
-        draw.text((x0 - 45, yy - 6), f"1e{d}", fill=(90, 90, 90))
+        draw.text((x0 - 45, yy - 6), f"1e{d}", fill=GREY_AXIS)
     for s in sigmas:
         xx, _ = xy(s, 1.0)
-        draw.text((xx - 12, y0 + ph + 6), "0" if s == 0 else f"{s:g}", fill=(90, 90, 90))
+        draw.text((xx - 12, y0 + ph + 6), "0" if s == 0 else f"{s:g}", fill=GREY_AXIS)
     draw.text((x0 + pw / 2 - 160, y0 + ph + 26), "sensor noise sigma (rad and m), log scale; 0 at the left",
               fill="black")
-    palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-               (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207), (0, 0, 0)]
     for i, r in enumerate(floors):
-        colour = palette[i % len(palette)]
-        pts = [xy(s, r[f"σ = {s:g}"]) for s in sigmas]
-        draw.line(pts, fill=colour, width=2)
-        for px, py in pts:
-            draw.ellipse([px - 3, py - 3, px + 3, py + 3], fill=colour)
-        ly = y0 + 10 + 20 * i
-        draw.line([w + 10, ly + 6, w + 40, ly + 6], fill=colour, width=3)
-        draw.text((w + 46, ly), f"{r['law']} ({r['target']})", fill="black")
+        colour = PALETTE[i % len(PALETTE)]
+        series(draw, [xy(s, r[f"σ = {s:g}"]) for s in sigmas], colour)
+        legend_entry(draw, w + 10, y0 + 16 + 20 * i, colour, f"{r['law']} ({r['target']})")
     draw.text((w + 10, y0 + 20 * len(floors) + 20), "error floor: median target error", fill="black")
     draw.text((w + 10, y0 + 20 * len(floors) + 36), "over the last fifth of the run", fill="black")
     draw.text((w + 10, y0 + 20 * len(floors) + 52), "reference swarm, built-in scenarios", fill="black")
