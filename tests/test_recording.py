@@ -569,7 +569,7 @@ def test_headless_render_of_a_real_recording_is_not_blank(faulted, tmp_path):
     _, out, _ = faulted
     rrd = tmp_path / "recording.rrd"
     shutil.copy(out / "recording.rrd", rrd)
-    png = render_png(rrd, tmp_path / "view3d.png", size=(960, 600), view_name=VIEW_3D, settle_s=3.0)
+    png = render_png(rrd, tmp_path / "view3d.png", size=(960, 600), view_name=VIEW_3D)
     img = np.asarray(Image.open(png).convert("RGB"), dtype=float)
     assert img.shape[0] > 100 and img.shape[1] > 100
     colours = np.unique(img.reshape(-1, 3).astype(np.uint8), axis=0)
@@ -602,6 +602,34 @@ def test_swarm_view_screenshot_renders_a_run_directory(faulted, tmp_path):
     img = _not_blank(png)
     for rgb in ((31, 119, 180), (255, 127, 14)):  # agents 0 and 1, in the 3D view and the graph view
         assert (np.abs(img - np.asarray(rgb, dtype=float)).max(axis=-1) < 30).sum() > 20, f"no pixel of {rgb}"
+
+
+def test_a_screenshot_waits_for_the_load_and_a_still_picture_and_says_when_neither_comes():
+    """render_png's waits against a stand-in for the viewer: the picture taken is the first of two alike, after the
+    load; a load or a picture that never ends is an error once the deadline has passed, not a guess."""
+    from types import SimpleNamespace
+
+    from coordinator.recording import _viewer
+
+    class Viewer:
+        def __init__(self, pictures, loading=0):
+            self.pictures, self.loading = list(pictures), loading
+
+        def take_screenshot(self, view_id=None):
+            return self.pictures.pop(0) if len(self.pictures) > 1 else self.pictures[0]
+
+        def get_state(self):
+            self.loading -= 1
+            return SimpleNamespace(loading=[SimpleNamespace(status="Loading x.rrd…")] if self.loading >= 0 else [])
+
+    far = time.monotonic() + 60
+    assert _viewer._settled_picture(Viewer([b"toast", b"data", b"data", b"later"]), None, far) == b"data"
+    with pytest.raises(RuntimeError, match="still changing"):
+        _viewer._settled_picture(Viewer([b"a", b"b", b"c"]), None, time.monotonic())
+    slow = Viewer([b"x"], loading=2)
+    assert _viewer._loaded_state(slow, Path("x.rrd"), far).loading == [] and slow.loading == -1
+    with pytest.raises(RuntimeError, match=r"x\.rrd: the viewer was still loading it after the timeout \(Loading"):
+        _viewer._loaded_state(Viewer([b"x"], loading=5), Path("x.rrd"), time.monotonic())
 
 
 def test_swarm_view_of_a_bad_run_is_a_one_line_error(tmp_path):

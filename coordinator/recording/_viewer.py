@@ -91,29 +91,61 @@ def headless_viewer(*, size: tuple[int, int] = (1600, 900), timeout_s: float = 6
 
 
 def render_png(rrd: str | Path, png: str | Path, *, size: tuple[int, int] = (1600, 900), time_s: float | None = None,
-               view_name: str | None = None, settle_s: float = 6.0, timeout_s: float = 60.0) -> Path:
+               view_name: str | None = None, timeout_s: float = 60.0) -> Path:
     """Render a recording with the headless viewer (needs a Vulkan driver; Mesa's lavapipe will do).
 
     `rerun --headless FILE --screenshot-to PNG` shoots without waiting for the file: the default scenario's 7 MB
     recording comes out as an empty viewer ("Data source finished without loading a recording"; rerun 0.46.1).
-    So the viewer is driven instead: open the file, put the cursor at `time_s`
-    (default: the end), let it settle, screenshot the whole viewer or the view called `view_name`.
+    So the viewer is driven instead: notification toasts off (nothing drawn over the views), open the file, wait
+    until the viewer says nothing is loading, put the cursor at `time_s` (default: the end), paused, and take the
+    picture of the whole viewer or of the view called `view_name` once it has stopped changing (two pictures in a
+    row alike: the last chunks drawn). A picture still changing after `timeout_s` is an error, not a guess.
     """
     rrd, png = Path(rrd).resolve(), Path(png).resolve()
     png.parent.mkdir(parents=True, exist_ok=True)
     with headless_viewer(size=size, timeout_s=timeout_s) as (client, _):
+        deadline = time.monotonic() + timeout_s
+        client.set_settings({"show_notification_toasts": False})
         client.open(str(rrd))
-        state = client.get_state()
+        state = _loaded_state(client, rrd, deadline)
         if time_s is None:
             ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "sim_time"]
             time_s = max(ends) / 1e9 if ends else None
         if time_s is not None:
             client.set_time("sim_time", duration=float(time_s), play_state="paused")
-        time.sleep(settle_s)  # lazily loaded chunks arrive, start-up notifications fade
         view_id = None
         if view_name is not None:
             view_id = next((v.view_id for v in client.get_state().views if v.name == view_name), None)
             if view_id is None:
                 raise RuntimeError(f"{rrd}: no view named {view_name!r}")
-        client.save_screenshot(str(png), view_id=view_id)
+        png.write_bytes(_settled_picture(client, view_id, deadline))
     return png
+
+
+# How often the viewer is asked while it loads and draws (it answers over gRPC: there is nothing to wait on)
+_POLL_S = 0.25
+
+
+def _loaded_state(client, rrd: Path, deadline: float):
+    """The viewer's state once it loads nothing more (`ViewerState.loading` empty)."""
+    while True:
+        state = client.get_state()
+        if not state.loading:
+            return state
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{rrd}: the viewer was still loading it after the timeout "
+                               f"({', '.join(s.status for s in state.loading)})")
+        time.sleep(_POLL_S)
+
+
+def _settled_picture(client, view_id, deadline: float) -> bytes:
+    """A PNG of the viewer (or one view) once two pictures in a row are alike."""
+    last = client.take_screenshot(view_id)
+    while True:
+        time.sleep(_POLL_S)
+        now = client.take_screenshot(view_id)
+        if now == last:
+            return now
+        if time.monotonic() > deadline:
+            raise RuntimeError("the viewer's picture was still changing after the timeout")
+        last = now
