@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import time
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -89,31 +90,30 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     assert summary["convergence"]["coordinated"]
     assert S.wait_gone("rel-world", timeout_s=5) == []
     c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
-    # The outage, as the test's own subscriber heard it: from the dead world's last pose to the restarted world's
-    # first, the first heard after its token's DELETE (found by the token, not by the longest silence: a starved
-    # subscriber has silences of its own, and the ticks alone cannot tell a world killed just after its
-    # checkpoint from the one resumed from it).
-    poses, cmds = ticks.poses, ticks.cmds
+    # The outage as the coordinator saw it: from the dead world's token gone to the restarted world's first word,
+    # both stamped in one process. (This test's own stamps cannot order a token change against a pose: a session's
+    # callbacks for different keys run on different threads, and a pose zenoh delivered before the token's DELETE
+    # was once stamped 5 ms after it.)
+    world = [e for e in summary["events"] if e["source"] == "world"]
+    t_lost = next(e["wall_s"] for e in world if e["kind"] == "lost")
+    t_resumed = next(e["wall_s"] for e in world if e["kind"] == "resumed")
+    # The dead world's last truth: its tick feed is lossless (block), and what it sent came ahead of its token's
+    # DELETE give or take a callback's lateness; the restarted world's first truth comes a new interpreter later
     t_gone = next(t for t, alive in ticks.world_token if not alive)
-    j = next(i for i, (t, _) in enumerate(poses) if t > t_gone)
-    t_down, t_up = poses[j - 1][0], poses[j][0]
-    # The dead world's last posed tick. Poses go out with drop congestion, so a starved subscriber can miss the last
-    # of them; its world ticks (block) it hears all of, ahead of its token's DELETE. A world publishes tick t's truth
-    # at the end of period t and tick t + 1's poses right after it, so a world killed in period t + 1 has sent poses
-    # one tick past the last truth heard.
-    last_pose = max(max(m.tick for _, m in poses[:j]), 1 + max(m.tick for t, m in ticks.ticks if t < t_gone))
-    during = [m for t, m in cmds if t_down < t < t_up]
-    per_agent = {k: sum(m.agent == k for m in during) for k in range(sc.n_agents)}
-    print(f"world down {t_up - t_down:.2f} s: last tick {last_pose}, resumed from tick {c}; commands heard "
-          f"meanwhile {per_agent}, ticks {sorted({m.tick for m in during})}")
-    # a new interpreter, numpy and a zenoh session: 0.27 to 0.9 s of silence seen, and never under 15 periods
-    assert t_up - t_down > 0.15
-    # No agent commanded on stale data while the world was down: at most the answers to the dead world's last
-    # poses were still in flight, all computed from poses it had sent (an agent commanding on regardless would
-    # have sent one per period, ≥ 15 here). In flight as this test's subscriber hears them: on a loaded host its
-    # callbacks trail, and a command sent before the last pose it heard can reach it after (3 seen).
-    assert all(m.tick <= last_pose for m in during), sorted(m.tick for m in during)
-    assert max(per_agent.values()) <= 5, per_agent
+    last_truth = max(m.tick for t, m in ticks.ticks if t < t_gone + 0.1)
+    # Ticks posed twice: from c, where the restarted world resumed, to one past the dead world's last truth (a world
+    # publishes tick t's truth at the end of period t and tick t + 1's poses right after it)
+    twice = range(c, last_truth + 2)
+    sent = Counter((m.agent, m.tick) for _, m in ticks.cmds)
+    over = {key: n for key, n in sent.items() if n > (2 if key[1] in twice else 1)}
+    print(f"world down {t_resumed - t_lost:.2f} s (lost to resumed, the coordinator's clock): last truth "
+          f"{last_truth}, resumed from tick {c}; most commands for one agent and tick {max(sent.values())}")
+    # a new interpreter, numpy and a zenoh session: 0.27 to 0.9 s seen, and never under 15 periods
+    assert t_resumed - t_lost > 0.15
+    # No agent commanded on stale data while the world was down: an agent steps on each pose it is sent, so it
+    # commands a tick as often as the world posed it. One commanding on regardless would have repeated its last
+    # tick every period (≥ 15 commands), one running ahead would have commanded ticks before the world posed them.
+    assert not over, over
     # The restarted world's first poses are its checkpointed state: the dead world's tick c - 1 advanced by the
     # commands that world applied over it — the trajectory is continuous across the restart, to one tick's motion.
     old = {m.tick: m for _, m in ticks.ticks if m.tick == c - 1}
@@ -121,14 +121,11 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     G, d, n = sc.lie_group(), sc.lie_group().matrix_dim, sc.n_agents
     g_ckpt = integrate(G, np.asarray(old[c - 1].g).reshape(n, d, d), np.asarray(old[c - 1].xi).reshape(n, -1),
                        dt_s=sc.dt_s)
-    first = {}
-    for _, m in poses[j:]:
-        first.setdefault(m.agent, m)
-    # the restarted world is a new zenoh peer: its first poses can go out before it has met this test's session
-    # (the agents, which it waited for, have them), so not every tick-c pose need reach the test
-    assert sorted(first) == list(range(n)) and min(m.tick for m in first.values()) == c, first
-    at_c = {m.agent: m for _, m in poses[j:] if m.tick == c}
-    assert at_c, "no pose of the checkpoint tick heard after the restart"
+    # Each agent's last pose of tick c heard: the restarted world's (the dead world's pose c, if it sent one, is the
+    # same state). The restarted world is a new zenoh peer: its first poses can go out before it has met this
+    # test's session (the agents, which it waited for, have them), so not every agent's need reach the test.
+    at_c = {m.agent: m for _, m in ticks.poses if m.tick == c}
+    assert at_c, "no pose of the checkpoint tick heard"
     for k, m in at_c.items():
         np.testing.assert_allclose(np.asarray(m.g).reshape(d, d), g_ckpt[k], rtol=0, atol=1e-12)
     np.testing.assert_allclose(tr.g[c], g_ckpt, rtol=0, atol=1e-12)  # and so is the recording at tick c
