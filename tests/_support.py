@@ -232,7 +232,8 @@ class Ticks:
 
         self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
         # (monotonic s, alive) of each change of the world's token as this session hears it: what the world sent
-        # before it died arrives ahead of the token's DELETE, what a world started after it arrives behind it
+        # before it died arrives ahead of the token's DELETE, what a world started after it arrives behind it. The
+        # stamps order them only to a callback's lateness: each subscriber's callbacks run on a thread of their own
         self.world_token: list[tuple[float, bool]] = []
         self._watch = None
         if record:
