@@ -92,8 +92,8 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
     # The outage as the coordinator saw it: from the dead world's token gone to the restarted world's first word,
     # both stamped in one process. (This test's own stamps cannot order a token change against a pose: a session's
-    # callbacks for different keys run on different threads, and a pose zenoh delivered before the token's DELETE
-    # was once stamped 5 ms after it.)
+    # callbacks for different keys run on different threads, so a pose zenoh delivered before the token's DELETE
+    # can be stamped milliseconds after it.)
     world = [e for e in summary["events"] if e["source"] == "world"]
     t_lost = next(e["wall_s"] for e in world if e["kind"] == "lost")
     t_resumed = next(e["wall_s"] for e in world if e["kind"] == "resumed")
