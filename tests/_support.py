@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -127,6 +128,12 @@ def spawn(sc: Scenario, tmp_path: Path, *args: str) -> tuple[subprocess.Popen, P
                             cwd=R.ROOT), out
 
 
+def interrupt(proc: subprocess.Popen, lines: Lines, *, timeout: float = 60.0) -> None:
+    """^C to a `swarm run` kept going until the test saw what it waited for: exit 130, everything written."""
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=timeout) == 130, lines.text()
+
+
 class Lines:
     """Reads a process's output on a thread; `wait_for` blocks on a matching line (no sleeps)."""
 
@@ -231,7 +238,7 @@ class Ticks:
             return on_sample
 
         self.subs = [self.session.declare_subscriber(keys.world_tick, on_tick)]
-        # (monotonic s, alive) of each change of the world's token as this session hears it: what the world sent
+        # (monotonic s, alive) of each change of the world's token as this test's client hears it: what the world sent
         # before it died arrives ahead of the token's DELETE, what a world started after it arrives behind it. The
         # stamps order them only to a callback's lateness: each subscriber's callbacks run on a thread of their own
         self.world_token: list[tuple[float, bool]] = []

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import subprocess
 import threading
 
@@ -47,8 +46,7 @@ def test_live_fail_and_heal_change_the_delivered_adjacency_over_the_window(tmp_p
         lines.wait_for("agent/1: fault: healed 0→1", timeout=10)
         y = int(re.search(r"healed 0→1 from tick (\d+)", lines.text()).group(1))
         ticks.wait(y + 100)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, lines.text()
+        S.interrupt(proc, lines)
     finally:
         if ticks is not None:
             ticks.close()
@@ -104,8 +102,7 @@ def test_live_link_partition_and_kill_are_acknowledged_recorded_and_validated(tm
             lines.wait_for(f"agent/{k}: fault: partition 0,1 / 2,3", timeout=10)
         S.acked(tmp_path, out, "kill", "3")
         lines.wait_for("agent/3: lost", timeout=5)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, lines.text()
+        S.interrupt(proc, lines)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -224,8 +221,7 @@ def test_live_auto_heal_heal_all_partition_rejoin_and_jitter_in_one_run(tmp_path
         S.acked(tmp_path, out, "rejoin")
         r = max(last_tick(k, "rejoined") for k in range(4))
         ticks.wait(r + 60)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
+        S.interrupt(proc, lines)
     finally:
         if ticks is not None:
             ticks.close()

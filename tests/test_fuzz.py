@@ -5,7 +5,6 @@ coordinates."""
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import time
 from collections import Counter
@@ -196,8 +195,7 @@ def test_ten_thousand_hostile_payloads_are_each_rejected_and_counted(tmp_path, m
             for p in pubs.values():
                 p.undeclare()
         ticks.wait(round(10.0 / sc.dt_s), timeout=120)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=90) == 130, lines.text()  # interrupted, everything written
+        S.interrupt(proc, lines, timeout=90)
         # the run's last lines say what it rejected, without opening summary.json
         lines.thread.join(timeout=30)  # the reader has the whole output once the pipe closes
         assert "counted (summary.json): " in lines.text() and " messages rejected (" in lines.text(), lines.text()

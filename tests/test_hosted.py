@@ -4,7 +4,6 @@ reference for every law and channel model on the memory bus (tests/test_in_proce
 
 from __future__ import annotations
 
-import signal
 import subprocess
 
 import msgspec
@@ -142,8 +141,7 @@ def test_live_faults_reach_hosted_agents_and_kill_drops_one_of_a_block(tmp_path)
             lines.wait_for(f"agent/{k}: fault: partition 0,1,2 / 3,4,5", timeout=10)
         S.acked(tmp_path, out, "kill", "4")
         lines.wait_for("agent/4: lost", timeout=5)  # its token is gone: the world and the coordinator see it
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
+        S.interrupt(proc, lines)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -46,8 +46,7 @@ def test_restarted_agent_rejoins_and_the_swarm_recoordinates(tmp_path):
         lines.wait_for("agent/1: rejoined: at tick", timeout=30)
         back = int(re.search(r"agent/1: rejoined: at tick (\d+)", lines.text()).group(1))
         ticks.wait(back + round(3.0 / sc.dt_s))
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, lines.text()  # interrupted, everything written
+        S.interrupt(proc, lines)
         assert rejoined.wait(timeout=30) == 0, rejoined.stdout.read()
     finally:
         for p in (proc, rejoined):
@@ -91,9 +90,9 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
     assert S.wait_gone("rel-world", timeout_s=5) == []
     c = int(re.search(r"resumed: from checkpoint tick (\d+)", lines.text()).group(1))
     # The outage as the coordinator saw it: from the dead world's token gone to the restarted world's first word,
-    # both stamped in one process. (This test's own stamps cannot order a token change against a pose: a session's
-    # callbacks for different keys run on different threads, so a pose zenoh delivered before the token's DELETE
-    # can be stamped milliseconds after it.)
+    # both stamped in one process. (This test's own stamps cannot order a token change against a pose: a zenoh
+    # client's callbacks for different keys run on different threads, so a pose zenoh delivered before the token's
+    # DELETE can be stamped milliseconds after it.)
     world = [e for e in summary["events"] if e["source"] == "world"]
     t_lost = next(e["wall_s"] for e in world if e["kind"] == "lost")
     t_resumed = next(e["wall_s"] for e in world if e["kind"] == "resumed")
@@ -123,7 +122,7 @@ def test_killed_world_is_restarted_from_its_checkpoint(tmp_path):
                        dt_s=sc.dt_s)
     # Each agent's last pose of tick c heard: the restarted world's (the dead world's pose c, if it sent one, is the
     # same state). The restarted world is a new zenoh peer: its first poses can go out before it has met this
-    # test's session (the agents, which it waited for, have them), so not every agent's need reach the test.
+    # test's client (the agents, which it waited for, have them), so not every agent's need reach the test.
     at_c = {m.agent: m for _, m in ticks.poses if m.tick == c}
     assert at_c, "no pose of the checkpoint tick heard"
     for k, m in at_c.items():
